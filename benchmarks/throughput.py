@@ -1,0 +1,93 @@
+"""
+Training throughput (env steps per second) of DSAC next to SB3 SAC and sb3-contrib TQC.
+
+Every algorithm trains with batch 256 and one gradient step per env step. Each model first
+collects ``--learning-starts`` steps and makes a few updates (warm-up, not timed); then the
+timed chunks of ``--chunk`` steps run interleaved, A B C A B C ..., so a noisy neighbour on the
+machine hurts every algorithm alike. The table reports the median steps/s over the rounds and
+the ratio to SB3 SAC. One thread (``torch.set_num_threads(1)``), as the README explains.
+
+    python benchmarks/throughput.py --envs Humanoid-v4 Swimmer-v5 --nets sb3 paper
+"""
+
+import argparse
+import statistics
+import time
+import warnings
+from typing import Any
+
+import torch as th
+from sb3_contrib import TQC
+from stable_baselines3 import SAC
+from torch import nn
+
+from sb3_dsac import DSAC
+
+#: Network shapes compared: SB3's default (2 x 256 ReLU) and the paper's Table 2 (5 x 256 GELU).
+NETS: dict[str, dict[str, Any]] = {
+    "sb3": dict(net_arch=[256, 256], activation_fn=nn.ReLU),
+    "paper": dict(net_arch=[256] * 5, activation_fn=nn.GELU),
+}
+ALGOS = ("dsac", "sac", "tqc")
+
+
+def make_model(algo: str, env_id: str, net: str, learning_starts: int, seed: int) -> Any:
+    """Build one model with the shared settings of the comparison."""
+    common = dict(batch_size=256, learning_starts=learning_starts, train_freq=1, gradient_steps=1, seed=seed, verbose=0)
+    policy_kwargs = dict(NETS[net])
+    if algo == "dsac":
+        return DSAC("MlpPolicy", env_id, policy_kwargs=policy_kwargs, **common)
+    if algo == "sac":
+        return SAC("MlpPolicy", env_id, policy_kwargs=policy_kwargs, **common)
+    if algo == "tqc":
+        return TQC("MlpPolicy", env_id, policy_kwargs=dict(policy_kwargs, n_quantiles=25), **common)
+    raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+
+
+def timed_chunk(model: Any, steps: int) -> float:
+    """Train ``steps`` more env steps and return the steps per second."""
+    start = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    return steps / (time.perf_counter() - start)
+
+
+def run(env_id: str, net: str, algos: list[str], args: argparse.Namespace) -> dict[str, float]:
+    models = {algo: make_model(algo, env_id, net, args.learning_starts, args.seed) for algo in algos}
+    for model in models.values():  # warm-up: fill learning_starts, first updates
+        model.learn(args.learning_starts + args.warmup)
+    rates: dict[str, list[float]] = {algo: [] for algo in algos}
+    for _ in range(args.rounds):
+        for algo, model in models.items():
+            rates[algo].append(timed_chunk(model, args.chunk))
+    return {algo: statistics.median(values) for algo, values in rates.items()}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", nargs="+", default=["Humanoid-v4", "Swimmer-v5"])
+    parser.add_argument("--nets", nargs="+", default=list(NETS), choices=list(NETS))
+    parser.add_argument("--algos", nargs="+", default=["dsac", "sac"], choices=ALGOS)
+    parser.add_argument("--learning-starts", type=int, default=1000)
+    parser.add_argument("--warmup", type=int, default=50, help="untimed steps with updates before the timed chunks")
+    parser.add_argument("--chunk", type=int, default=200, help="env steps per timed chunk")
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    th.set_num_threads(args.threads)
+    warnings.filterwarnings("ignore", category=DeprecationWarning)
+
+    header = ["env", "nets"] + [f"{a} steps/s" for a in args.algos] + [f"{a} / sac" for a in args.algos if a != "sac"]
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for env_id in args.envs:
+        for net in args.nets:
+            medians = run(env_id, net, args.algos, args)
+            cells = [env_id, net] + [f"{medians[a]:.1f}" for a in args.algos]
+            if "sac" in medians:
+                cells += [f"{medians[a] / medians['sac']:.2f}x" for a in args.algos if a != "sac"]
+            print("| " + " | ".join(cells) + " |", flush=True)
+
+
+if __name__ == "__main__":
+    main()

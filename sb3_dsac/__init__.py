@@ -1,0 +1,10 @@
+import os
+
+from sb3_dsac.dsac import DSAC
+
+# Read version from file
+version_file = os.path.join(os.path.dirname(__file__), "version.txt")
+with open(version_file) as file_handler:
+    __version__ = file_handler.read().strip()
+
+__all__ = ["DSAC", "__version__"]

@@ -1,0 +1,82 @@
+"""Network building blocks shared by the distributional critics."""
+
+import math
+
+import torch as th
+from torch import nn
+
+
+class BatchedLinear(nn.Module):
+    """
+    ``n_members`` independent linear layers evaluated with one batched matrix multiply.
+
+    The weight is shaped ``(n_members, in_features, out_features)`` and the bias
+    ``(n_members, 1, out_features)``, so the twin critics cost one ``torch.baddbmm``
+    per layer instead of a Python loop over networks. Each member is initialised
+    exactly like a separate ``nn.Linear`` (uniform in ``+-1/sqrt(in_features)``).
+
+    :param n_members: Number of independent layers (one per critic)
+    :param in_features: Input size
+    :param out_features: Output size
+    """
+
+    def __init__(self, n_members: int, in_features: int, out_features: int) -> None:
+        super().__init__()
+        self.n_members = n_members
+        self.in_features = in_features
+        self.out_features = out_features
+        self.weight = nn.Parameter(th.empty(n_members, in_features, out_features))
+        self.bias = nn.Parameter(th.empty(n_members, 1, out_features))
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        bound = 1.0 / math.sqrt(self.in_features) if self.in_features > 0 else 0.0
+        nn.init.uniform_(self.weight, -bound, bound)
+        nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        """
+        :param x: ``(n_members, batch, in_features)``; a stride-0 ``expand`` of a shared input is fine
+        :return: ``(n_members, batch, out_features)``
+        """
+        return th.baddbmm(self.bias, x, self.weight)
+
+    def extra_repr(self) -> str:
+        return f"n_members={self.n_members}, in_features={self.in_features}, out_features={self.out_features}"
+
+
+class BatchedMLP(nn.Module):
+    """
+    ``n_members`` MLPs of the same shape that read the same input, evaluated together.
+
+    :param n_members: Number of independent networks (the number of critics)
+    :param input_dim: Input size
+    :param output_dim: Output size of each network
+    :param net_arch: Hidden layer sizes
+    :param activation_fn: Activation after each hidden layer
+    """
+
+    def __init__(
+        self,
+        n_members: int,
+        input_dim: int,
+        output_dim: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module] = nn.ReLU,
+    ) -> None:
+        super().__init__()
+        self.n_members = n_members
+        sizes = [input_dim, *net_arch]
+        layers: list[nn.Module] = []
+        for in_dim, out_dim in zip(sizes[:-1], sizes[1:], strict=True):
+            layers += [BatchedLinear(n_members, in_dim, out_dim), activation_fn()]
+        layers.append(BatchedLinear(n_members, sizes[-1], output_dim))
+        self.layers = nn.Sequential(*layers)
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        """
+        :param x: Shared input ``(batch, input_dim)``
+        :return: ``(batch, n_members, output_dim)``
+        """
+        out = self.layers(x.unsqueeze(0).expand(self.n_members, *x.shape))
+        return out.transpose(0, 1)

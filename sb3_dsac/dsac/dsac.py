@@ -1,0 +1,441 @@
+"""Distributional Soft Actor-Critic (DSAC-T) for Stable-Baselines3."""
+
+import math
+from collections import deque
+from collections.abc import Callable
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples
+from stable_baselines3.common.utils import get_parameters_by_name
+from stable_baselines3.sac.policies import Actor
+
+from sb3_dsac.common.distributional import (
+    CLIP_BOUND_STDS,
+    clip_target_sample,
+    gaussian_critic_loss,
+    gaussian_td_targets,
+    update_running_std,
+)
+from sb3_dsac.dsac.policies import CnnPolicy, DSACPolicy, MlpPolicy, MultiInputPolicy, check_critic_type
+
+SelfDSAC = TypeVar("SelfDSAC", bound="DSAC")
+
+
+class UpdateStatistics:
+    """
+    Bounded history of per-gradient-step training statistics, for callbacks.
+
+    :param maxlen: How many gradient steps are kept
+    """
+
+    def __init__(self, maxlen: int = 10_000) -> None:
+        #: Batch mean of the predicted return variance sigma^2 (mean over the critics), one per update
+        self.return_variance: deque[float] = deque(maxlen=maxlen)
+        #: Critic loss, one per update
+        self.critic_loss: deque[float] = deque(maxlen=maxlen)
+
+
+class DSAC(OffPolicyAlgorithm):
+    """
+    Distributional Soft Actor-Critic with the DSAC-T refinements (Gaussian critic).
+
+    DSAC-T: Duan et al. 2023, https://arxiv.org/abs/2310.05858 ; twin Gaussian critics,
+    expected-value substitution for the mean target, a clipped sampled target for the
+    variance, variance-based loss weighting, and delayed actor updates. The variance-adaptive
+    entropy controllers of "Distributional Soft Actor-Critic with Adaptive Entropy Regularization"
+    drive ``alpha`` through :meth:`set_ent_coef` and read :attr:`update_stats`.
+
+    Defaults and their source (DSAC-v2 / GOPS MuJoCo training scripts unless noted):
+    ``learning_rate=1e-4`` (value and policy), ``ent_coef_learning_rate=3e-4``, ``tau=0.005``,
+    ``gamma=0.99``, ``batch_size=256``, ``buffer_size=1e6``, ``policy_delay=2``, ``tau_b=0.005``,
+    networks 3 x 256 GELU (:class:`~sb3_dsac.dsac.policies.DSACPolicy`), target entropy ``-dim(A)``.
+    SB3 conventions instead of the reference: ``ent_coef="auto"`` starts at 1.0 (the reference's
+    ``log_alpha = 1`` starts at e), ``learning_starts=100`` (reference: 1e4), ``reward_scale=1``
+    (the DSAC-v2 MuJoCo scripts use 1, GOPS 0.2), and the target action comes from the current
+    policy, as in SB3 SAC (the reference keeps a Polyak-averaged target policy).
+
+    :param policy: The policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy)
+    :param env: The environment to learn from (if registered in Gym, can be str)
+    :param learning_rate: Adam learning rate of actor and critics, or a schedule of the remaining progress
+    :param buffer_size: Size of the replay buffer
+    :param learning_starts: How many steps to collect before learning starts
+    :param batch_size: Minibatch size of each gradient step
+    :param tau: Soft update coefficient of the target critics
+    :param gamma: Discount factor
+    :param train_freq: Update the model every ``train_freq`` steps, or ``(n, "episode")``
+    :param gradient_steps: Gradient steps after each rollout (-1: as many as env steps collected)
+    :param action_noise: Optional action noise for exploration
+    :param replay_buffer_class: Replay buffer class (for instance ``HerReplayBuffer``)
+    :param replay_buffer_kwargs: Keyword arguments of the replay buffer
+    :param optimize_memory_usage: Memory efficient replay buffer variant
+    :param n_steps: n-step returns (``NStepReplayBuffer``); its per-transition discounts are honoured
+    :param ent_coef: Entropy coefficient alpha: a float (fixed), ``"auto"`` (learned, starting at 1)
+        or ``"auto_<x>"`` (learned, starting at x)
+    :param ent_coef_learning_rate: Adam learning rate of the learned entropy coefficient
+    :param target_entropy: Target entropy of the learned coefficient, ``"auto"`` = ``-dim(A)``
+    :param policy_delay: The critics step every gradient step; the actor, alpha and the target
+        critics every ``policy_delay`` gradient steps
+    :param reward_scale: Rewards are multiplied by this inside the update (the buffer keeps raw rewards)
+    :param critic_type: ``"gaussian"`` (DSAC-T)
+    :param clip_bound: Clipping boundary b of the sampled target: ``"adaptive"`` (``b_i = 3 sigma_bar_i``,
+        DSAC-T) or a positive float (fixed, the older DSAC's ``b = 10``)
+    :param tau_b: Smoothing coefficient of the running mean ``sigma_bar`` of each critic's std
+    :param update_stats_window: How many gradient steps :attr:`update_stats` keeps
+    :param use_sde: Whether to use generalized State Dependent Exploration (gSDE)
+    :param sde_sample_freq: Sample a new gSDE noise matrix every n steps (-1: once per rollout)
+    :param use_sde_at_warmup: Whether to use gSDE instead of uniform sampling during warm up
+    :param stats_window_size: Episodes averaged in the rollout logs
+    :param tensorboard_log: Tensorboard log folder (None: no tensorboard)
+    :param policy_kwargs: Extra arguments of the policy (see :class:`~sb3_dsac.dsac.policies.DSACPolicy`)
+    :param verbose: 0 no output, 1 info, 2 debug
+    :param seed: Seed of the pseudo random generators
+    :param device: Device (cpu, cuda, ...), ``"auto"`` uses a GPU when there is one
+    :param _init_setup_model: Whether to build the networks at creation
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+    }
+    policy: DSACPolicy
+    actor: Actor
+
+    def __init__(
+        self,
+        policy: str | type[DSACPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Callable[[float], float] = 1e-4,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 100,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        ent_coef: str | float = "auto",
+        ent_coef_learning_rate: float = 3e-4,
+        target_entropy: str | float = "auto",
+        policy_delay: int = 2,
+        reward_scale: float = 1.0,
+        critic_type: str = "gaussian",
+        clip_bound: str | float = "adaptive",
+        tau_b: float = 0.005,
+        update_stats_window: int = 10_000,
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        use_sde_at_warmup: bool = False,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        check_critic_type(critic_type)
+        policy_kwargs = dict(policy_kwargs or {})
+        if policy_kwargs.setdefault("critic_type", critic_type) != critic_type:
+            raise ValueError(
+                f"critic_type={critic_type!r} and policy_kwargs['critic_type']={policy_kwargs['critic_type']!r} disagree: "
+                "pass critic_type to DSAC only"
+            )
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            tau,
+            gamma,
+            train_freq,
+            gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            use_sde_at_warmup=use_sde_at_warmup,
+            support_multi_env=True,
+        )
+        action_space = getattr(self, "action_space", None)  # absent while loading
+        if action_space is not None and not isinstance(action_space, spaces.Box):
+            raise TypeError(f"DSAC needs a continuous action space: env.action_space must be a gymnasium.spaces.Box, got {action_space}")
+        self.ent_coef = ent_coef
+        self.ent_coef_learning_rate = ent_coef_learning_rate
+        self.target_entropy = target_entropy
+        self.policy_delay = policy_delay
+        self.reward_scale = reward_scale
+        self.critic_type = critic_type
+        self.clip_bound = clip_bound
+        self.tau_b = tau_b
+        self.update_stats_window = update_stats_window
+        self._check_arguments()
+        # True once set_ent_coef() took alpha over from the dual update; saved with the model
+        self.ent_coef_frozen = False
+        self.update_stats = UpdateStatistics(update_stats_window)
+        self.log_ent_coef: th.Tensor
+        self.ent_coef_optimizer: th.optim.Adam | None = None
+        self.return_std_bar: th.Tensor
+
+        if _init_setup_model:
+            self._setup_model()
+
+    def _check_arguments(self) -> None:
+        """Raise a ``ValueError`` naming the first invalid argument and what is allowed."""
+        if _initial_ent_coef(self.ent_coef) is None:
+            raise ValueError(f"ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>', got {self.ent_coef!r}")
+        if not _is_positive_number(self.ent_coef_learning_rate):
+            raise ValueError(f"ent_coef_learning_rate must be > 0, got {self.ent_coef_learning_rate!r}")
+        if self.target_entropy != "auto" and not _is_finite_number(self.target_entropy):
+            raise ValueError(f"target_entropy must be 'auto' or a float, got {self.target_entropy!r}")
+        if isinstance(self.policy_delay, bool) or not isinstance(self.policy_delay, int | np.integer) or self.policy_delay < 1:
+            raise ValueError(f"policy_delay must be an integer >= 1, got {self.policy_delay!r}")
+        if not _is_positive_number(self.reward_scale):
+            raise ValueError(f"reward_scale must be a finite float > 0, got {self.reward_scale!r}")
+        if self.clip_bound != "adaptive" and not _is_positive_number(self.clip_bound):
+            raise ValueError(f"clip_bound must be 'adaptive' or a float > 0, got {self.clip_bound!r}")
+        if not _is_finite_number(self.tau_b) or not 0.0 < self.tau_b <= 1.0:
+            raise ValueError(f"tau_b must be in (0, 1], got {self.tau_b!r}")
+        if not isinstance(self.update_stats_window, int | np.integer) or self.update_stats_window < 1:
+            raise ValueError(f"update_stats_window must be an integer >= 1, got {self.update_stats_window!r}")
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self._create_aliases()
+        self.batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
+        self.batch_norm_stats_target = get_parameters_by_name(self.critic_target, ["running_"])
+        # Cached parameter lists for the hot path (not saved: rebuilt here after loading)
+        self._actor_parameters = list(self.actor.parameters())
+        self._critic_parameters = list(self.critic.parameters())
+        self._critic_target_parameters = list(self.critic_target.parameters())
+
+        if self.target_entropy == "auto":
+            self.target_entropy = -float(np.prod(self.action_space.shape))  # type: ignore[union-attr]
+        self.target_entropy = float(self.target_entropy)
+        self._setup_ent_coef()
+        # Negative: not initialised yet, the first batch sets it (DSAC-T)
+        self.return_std_bar = th.full((self.critic.n_critics,), -1.0, device=self.device)
+
+    def _setup_ent_coef(self) -> None:
+        """The entropy coefficient is always ``exp(log_ent_coef)``; it has an optimiser when learned."""
+        init_value = _initial_ent_coef(self.ent_coef)
+        assert init_value is not None
+        self.log_ent_coef = th.full((1,), math.log(init_value), device=self.device)
+        if isinstance(self.ent_coef, str):
+            self.log_ent_coef.requires_grad_(True)
+            self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.ent_coef_learning_rate)
+        else:
+            self.ent_coef_optimizer = None
+
+    def _create_aliases(self) -> None:
+        self.actor = self.policy.actor
+        self.critic = self.policy.critic
+        self.critic_target = self.policy.critic_target
+
+    # --- The alpha API for controllers -------------------------------------------------------
+
+    @property
+    def ent_coef_value(self) -> float:
+        """The entropy coefficient alpha that the next update uses."""
+        return float(self.log_ent_coef.detach().exp().item())
+
+    @property
+    def learns_ent_coef(self) -> bool:
+        """Whether the dual (target-entropy) update is driving alpha."""
+        return self.ent_coef_optimizer is not None and not self.ent_coef_frozen
+
+    def set_ent_coef(self, value: float) -> None:
+        """
+        Set alpha from outside (for example from a controller callback) and switch the dual
+        temperature update off. The tensor is filled in place, so its optimiser and saving stay valid.
+
+        :param value: The new entropy coefficient, a finite float > 0
+        """
+        if not _is_positive_number(value):
+            raise ValueError(f"ent_coef value must be a finite float > 0, got {value!r}")
+        with th.no_grad():
+            self.log_ent_coef.fill_(math.log(float(value)))
+        self.ent_coef_frozen = True
+
+    # --- The update ----------------------------------------------------------------------------
+
+    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        self.policy.set_training_mode(True)
+        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
+
+        critic_stats: list[th.Tensor] = []
+        actor_stats: list[th.Tensor] = []
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            if self.use_sde:
+                self.actor.reset_noise()
+            ent_coef = self.log_ent_coef.detach().exp()
+            critic_stats.append(self._critic_step(replay_data, ent_coef))
+            if self._n_updates % self.policy_delay == 0:
+                actor_stats.append(self._actor_step(replay_data.observations, ent_coef))
+                self._update_target()
+
+        self._record_stats(th.stack(critic_stats).cpu().numpy(), th.stack(actor_stats).cpu().numpy() if actor_stats else None)
+
+    def _critic_step(self, replay_data: ReplayBufferSamples, ent_coef: th.Tensor) -> th.Tensor:
+        """
+        One gradient step of the Gaussian critics (SPEC section 2).
+
+        :return: ``[critic_loss, return_variance, return_std, q_mean, ent_coef]`` as a tensor (no host sync)
+        """
+        discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+        with th.no_grad():
+            next_actions, next_log_prob = self.actor.action_log_prob(replay_data.next_observations)
+            next_mean, next_std = self.critic_target(replay_data.next_observations, next_actions)
+            target_mean, target_sample = gaussian_td_targets(
+                next_mean,
+                next_std,
+                next_log_prob.reshape(-1, 1),
+                self.reward_scale * replay_data.rewards,
+                replay_data.dones,
+                discounts,
+                ent_coef,
+            )
+        mean, std = self.critic(replay_data.observations, replay_data.actions)
+        with th.no_grad():
+            self.return_std_bar.copy_(update_running_std(self.return_std_bar, std, self.tau_b))
+            bound = CLIP_BOUND_STDS * self.return_std_bar if self.clip_bound == "adaptive" else float(self.clip_bound)
+            target_clipped = clip_target_sample(target_sample, mean.detach(), bound)
+        critic_loss = gaussian_critic_loss(mean, std, target_mean, target_clipped, self.return_std_bar)
+
+        self.critic.optimizer.zero_grad()
+        critic_loss.backward()
+        self.critic.optimizer.step()
+
+        with th.no_grad():
+            std_d = std.detach()
+            return th.stack([critic_loss.detach(), std_d.square().mean(), std_d.mean(), mean.detach().mean(), ent_coef[0]])
+
+    def _actor_step(self, observations: th.Tensor, ent_coef: th.Tensor) -> th.Tensor:
+        """
+        One gradient step of the actor ``mean(alpha log pi - min_i mu_i)`` and, when learned, of alpha.
+
+        :return: ``[actor_loss, ent_coef_loss]`` (``nan`` when alpha is not learned)
+        """
+        actions_pi, log_prob = self.actor.action_log_prob(observations)
+        log_prob = log_prob.reshape(-1, 1)
+        mean_pi, _ = self.critic(observations, actions_pi)
+        actor_loss = (ent_coef * log_prob - mean_pi.min(dim=1, keepdim=True)[0]).mean()
+        self.actor.optimizer.zero_grad()
+        # Only the actor's gradients: the critic weights get none from this loss
+        actor_loss.backward(inputs=self._actor_parameters)
+        self.actor.optimizer.step()
+
+        if self.learns_ent_coef:
+            assert self.ent_coef_optimizer is not None
+            ent_coef_loss = -(self.log_ent_coef * (log_prob.detach() + self.target_entropy)).mean()
+            self.ent_coef_optimizer.zero_grad()
+            ent_coef_loss.backward()
+            self.ent_coef_optimizer.step()
+        else:
+            ent_coef_loss = th.full((), float("nan"), device=self.device)
+        return th.stack([actor_loss.detach(), ent_coef_loss.detach()])
+
+    def _update_target(self) -> None:
+        """Polyak update of the target critics: ``target <- (1 - tau) target + tau online``."""
+        with th.no_grad():
+            th._foreach_lerp_(self._critic_target_parameters, self._critic_parameters, self.tau)
+            if self.batch_norm_stats:
+                th._foreach_copy_(self.batch_norm_stats_target, self.batch_norm_stats)
+
+    def _record_stats(self, critic_stats: np.ndarray, actor_stats: np.ndarray | None) -> None:
+        """Log the means over this ``train()`` call and extend :attr:`update_stats` (one host sync)."""
+        critic_loss, return_var, return_std, q_mean, ent_coef = critic_stats.T
+        self.update_stats.critic_loss.extend(critic_loss.tolist())
+        self.update_stats.return_variance.extend(return_var.tolist())
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/ent_coef", float(np.mean(ent_coef)))
+        self.logger.record("train/critic_loss", float(np.mean(critic_loss)))
+        self.logger.record("train/return_std", float(np.mean(return_std)))
+        self.logger.record("train/q_mean", float(np.mean(q_mean)))
+        if actor_stats is not None:
+            self.logger.record("train/actor_loss", float(np.mean(actor_stats[:, 0])))
+            if self.learns_ent_coef:
+                self.logger.record("train/ent_coef_loss", float(np.mean(actor_stats[:, 1])))
+
+    def learn(
+        self: SelfDSAC,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "DSAC",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfDSAC:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [
+            *super()._excluded_save_params(),
+            "actor",
+            "critic",
+            "critic_target",
+            "_actor_parameters",
+            "_critic_parameters",
+            "_critic_target_parameters",
+            "batch_norm_stats",
+            "batch_norm_stats_target",
+        ]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts = ["policy", "actor.optimizer", "critic.optimizer"]
+        if self.ent_coef_optimizer is not None:
+            state_dicts.append("ent_coef_optimizer")
+        return state_dicts, ["log_ent_coef", "return_std_bar"]
+
+
+def _is_finite_number(value: Any) -> bool:
+    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _is_positive_number(value: Any) -> bool:
+    return _is_finite_number(value) and value > 0
+
+
+def _initial_ent_coef(ent_coef: Any) -> float | None:
+    """The initial alpha of an ``ent_coef`` argument (a float, "auto" or "auto_<x>"), None if invalid."""
+    if isinstance(ent_coef, str):
+        if ent_coef == "auto":
+            return 1.0
+        prefix, _, init = ent_coef.partition("_")
+        try:
+            value = float(init)
+        except ValueError:
+            return None
+        return value if prefix == "auto" and math.isfinite(value) and value > 0 else None
+    return float(ent_coef) if _is_positive_number(ent_coef) else None

@@ -1,0 +1,149 @@
+"""Networks of DSAC: SB3's tanh-Gaussian actor and batched distributional twin critics."""
+
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BaseModel
+from stable_baselines3.common.preprocessing import get_action_dim
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, NatureCNN
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from stable_baselines3.sac.policies import SACPolicy
+from torch import nn
+from torch.nn import functional as F
+
+from sb3_dsac.common.torch_layers import BatchedMLP
+
+#: Critic types a policy can build.
+CRITIC_TYPES = ("gaussian",)
+#: DSAC-T's networks (DSAC-v2 / GOPS MuJoCo scripts): 3 hidden layers of 256 units, GELU.
+DEFAULT_NET_ARCH = [256, 256, 256]
+
+
+def check_critic_type(critic_type: str) -> str:
+    """Return ``critic_type`` if it is known, else raise naming the allowed values."""
+    if critic_type not in CRITIC_TYPES:
+        raise ValueError(f"critic_type must be one of {CRITIC_TYPES}, got {critic_type!r}")
+    return critic_type
+
+
+class GaussianCritic(BaseModel):
+    """
+    Twin Gaussian return distributions ``Z_i(s, a) = N(mu_i, sigma_i^2)`` (DSAC-T).
+
+    All critics live in one :class:`~sb3_dsac.common.torch_layers.BatchedMLP`; each outputs
+    ``(mu, raw)`` and ``sigma = softplus(raw)`` as in the DSAC-T reference.
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param net_arch: Hidden layer sizes of each critic
+    :param features_extractor: Network to extract features
+    :param features_dim: Number of features
+    :param activation_fn: Activation function
+    :param normalize_images: Whether to divide images by 255
+    :param n_critics: Number of critics (2: twin critics)
+    :param share_features_extractor: Whether the features extractor is the actor's
+        (then it is trained by the actor loss only)
+    """
+
+    features_extractor: BaseFeaturesExtractor
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        net_arch: list[int],
+        features_extractor: BaseFeaturesExtractor,
+        features_dim: int,
+        activation_fn: type[nn.Module] = nn.GELU,
+        normalize_images: bool = True,
+        n_critics: int = 2,
+        share_features_extractor: bool = False,
+    ):
+        super().__init__(observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images)
+        self.n_critics = n_critics
+        self.share_features_extractor = share_features_extractor
+        self.q_net = BatchedMLP(n_critics, features_dim + get_action_dim(action_space), 2, net_arch, activation_fn)
+
+    def forward(self, obs: PyTorchObs, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        :return: ``(mean, std)`` of each critic, each shaped ``(batch, n_critics)``
+        """
+        with th.set_grad_enabled(not self.share_features_extractor):
+            features = self.extract_features(obs, self.features_extractor)
+        out = self.q_net(th.cat([features, actions], dim=1))
+        return out[..., 0], F.softplus(out[..., 1])
+
+
+class DSACPolicy(SACPolicy):
+    """
+    Policy class (actor and distributional critics) for DSAC.
+
+    The actor is SB3 SAC's squashed Gaussian :class:`~stable_baselines3.sac.policies.Actor`;
+    the critics are built by :meth:`make_critic` according to ``critic_type``. Defaults follow
+    DSAC-T: 3 x 256 hidden units, GELU, for actor and critics.
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param lr_schedule: Learning rate schedule
+    :param net_arch: Hidden layers, a list (shared shape) or ``dict(pi=[...], qf=[...])``
+    :param activation_fn: Activation function
+    :param critic_type: ``"gaussian"`` (DSAC-T)
+    :param kwargs: Every other :class:`~stable_baselines3.sac.policies.SACPolicy` argument
+        (``use_sde``, ``log_std_init``, ``features_extractor_class``, ``optimizer_class``,
+        ``optimizer_kwargs``, ``n_critics``, ``share_features_extractor``, ...)
+    """
+
+    critic: GaussianCritic
+    critic_target: GaussianCritic
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.GELU,
+        critic_type: str = "gaussian",
+        **kwargs: Any,
+    ):
+        # Set before SACPolicy.__init__, which builds the critics through make_critic()
+        self.critic_type = check_critic_type(critic_type)
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch=list(DEFAULT_NET_ARCH) if net_arch is None else net_arch,
+            activation_fn=activation_fn,
+            **kwargs,
+        )
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            critic_type=self.critic_type,
+            normalize_images=self.normalize_images,
+            share_features_extractor=self.share_features_extractor,
+        )
+        return data
+
+    def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> GaussianCritic:  # type: ignore[override]
+        critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
+        return GaussianCritic(**critic_kwargs).to(self.device)
+
+
+MlpPolicy = DSACPolicy
+
+
+class CnnPolicy(DSACPolicy):
+    """DSAC policy for image observations (NatureCNN features); arguments as :class:`DSACPolicy`."""
+
+    def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN, **kwargs: Any):
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+
+
+class MultiInputPolicy(DSACPolicy):
+    """DSAC policy for ``Dict`` observations (CombinedExtractor); arguments as :class:`DSACPolicy`."""
+
+    def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor, **kwargs: Any):
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)

@@ -1,0 +1,234 @@
+"""DSAC as an SB3 algorithm: the update, its state, saving, vectorised envs, learning."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+from sb3_dsac import DSAC
+
+
+def small_dsac(env="Pendulum-v1", **kwargs) -> DSAC:
+    params = dict(learning_starts=64, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
+    params.update(kwargs)
+    return DSAC("MlpPolicy", env, **params)
+
+
+def fill_constant_buffer(model: DSAC, reward: float, done: bool, n: int = 256) -> None:
+    """Store ``n`` transitions of one fixed reward and termination flag."""
+    rng = np.random.default_rng(0)
+    obs_dim = model.observation_space.shape[0]
+    for _ in range(n):
+        obs = rng.uniform(-1, 1, size=(1, obs_dim)).astype(np.float32)
+        action = rng.uniform(-1, 1, size=(1, *model.action_space.shape)).astype(np.float32)
+        model.replay_buffer.add(obs, obs, action, np.array([reward]), np.array([done]), [{}])
+
+
+def params_of(module: th.nn.Module) -> list[th.Tensor]:
+    return [p.detach().clone() for p in module.parameters()]
+
+
+def changed(before: list[th.Tensor], module: th.nn.Module) -> bool:
+    return any(not th.equal(a, b) for a, b in zip(before, module.parameters(), strict=True))
+
+
+@pytest.mark.parametrize(
+    ("reward_scale", "done", "expected"),
+    [
+        # terminal: target = reward_scale * r, applied once
+        (0.2, True, 0.2),
+        (1.0, True, 1.0),
+        # gamma = 0 without termination: the same fixed point
+        (0.5, False, 0.5),
+    ],
+)
+def test_critic_mean_converges_to_the_scaled_reward(silent_logger, reward_scale, done, expected):
+    # With constant reward 1 the fixed point of the mean target is reward_scale (terminal) or
+    # reward_scale / (1 - gamma); a missing (1 - done), a reward scale applied twice or
+    # not at all each lands elsewhere (20, 0.04, 1).
+    gamma = 0.99 if done else 0.0
+    model = small_dsac(reward_scale=reward_scale, gamma=gamma, learning_rate=3e-3, ent_coef=0.1)
+    model.set_logger(silent_logger)
+    fill_constant_buffer(model, reward=1.0, done=done)
+    # The buffer keeps raw rewards
+    assert np.all(model.replay_buffer.rewards[:256] == 1.0)
+    model.train(gradient_steps=600, batch_size=64)
+    obs = th.as_tensor(model.replay_buffer.observations[:256, 0])
+    actions = th.as_tensor(model.replay_buffer.actions[:256, 0])
+    with th.no_grad():
+        mean, _ = model.critic(obs, actions)
+    assert mean.mean().item() == pytest.approx(expected, abs=0.05 * max(expected, 1.0))
+
+
+def test_policy_delay_steps_actor_and_targets_every_second_update(silent_logger):
+    model = small_dsac(policy_delay=2)
+    model.set_logger(silent_logger)
+    fill_constant_buffer(model, reward=0.5, done=False)
+    for step in range(1, 7):
+        actor, critic, target = params_of(model.actor), params_of(model.critic), params_of(model.critic_target)
+        alpha = model.ent_coef_value
+        model.train(gradient_steps=1, batch_size=32)
+        assert changed(critic, model.critic), f"critic did not step at update {step}"
+        assert changed(actor, model.actor) == (step % 2 == 0), f"actor at update {step}"
+        assert changed(target, model.critic_target) == (step % 2 == 0), f"target at update {step}"
+        assert (model.ent_coef_value != alpha) == (step % 2 == 0), f"alpha at update {step}"
+    assert model._n_updates == 6
+
+
+def test_actor_loss_leaves_the_critic_gradients_alone(silent_logger):
+    model = small_dsac(policy_delay=1)
+    model.set_logger(silent_logger)
+    fill_constant_buffer(model, reward=0.5, done=False)
+    model.train(gradient_steps=1, batch_size=32)
+    critic_grads = [p.grad.clone() for p in model.critic.parameters()]
+    model._actor_step(th.as_tensor(model.replay_buffer.observations[:32, 0]), th.tensor([0.1]))
+    # The critic keeps the gradients of its own loss: the actor loss added nothing
+    assert all(th.equal(g, p.grad) for g, p in zip(critic_grads, model.critic.parameters(), strict=True))
+
+
+def test_train_logs_the_sb3_keys(silent_logger):
+    model = small_dsac()
+    model.set_logger(silent_logger)
+    fill_constant_buffer(model, reward=0.5, done=False)
+    model.train(gradient_steps=4, batch_size=32)
+    logged = model.logger.name_to_value
+    for key in ["train/ent_coef", "train/actor_loss", "train/critic_loss", "train/ent_coef_loss", "train/n_updates"]:
+        assert key in logged, key
+    assert logged["train/n_updates"] == 4
+    assert logged["train/return_std"] > 0
+    assert np.isfinite(logged["train/q_mean"])
+    # The update statistics a controller reads: one value per gradient step
+    assert len(model.update_stats.critic_loss) == 4
+    assert len(model.update_stats.return_variance) == 4
+    assert model.update_stats.return_variance[-1] > 0
+
+
+def test_set_ent_coef_fixes_alpha_and_stops_the_dual_update(silent_logger):
+    model = small_dsac(policy_delay=1)
+    model.set_logger(silent_logger)
+    assert model.learns_ent_coef
+    tensor_before = model.log_ent_coef
+    model.set_ent_coef(0.05)
+    assert model.log_ent_coef is tensor_before  # filled in place: the optimiser still owns it
+    assert not model.learns_ent_coef
+    fill_constant_buffer(model, reward=0.5, done=False)
+    model.train(gradient_steps=3, batch_size=32)
+    assert model.ent_coef_value == pytest.approx(0.05)
+    assert model.logger.name_to_value["train/ent_coef"] == pytest.approx(0.05)
+    assert "train/ent_coef_loss" not in model.logger.name_to_value
+    with pytest.raises(ValueError, match="ent_coef value must be a finite float > 0"):
+        model.set_ent_coef(-1.0)
+
+
+def test_std_bar_and_every_optimiser_survive_save_load(tmp_path):
+    model = small_dsac()
+    model.learn(300)
+    model.set_ent_coef(0.3)
+    model.save(tmp_path / "model.zip")
+    loaded = DSAC.load(tmp_path / "model.zip")
+
+    assert th.all(model.return_std_bar > 0)
+    assert th.equal(loaded.return_std_bar, model.return_std_bar)
+    assert loaded.ent_coef_value == pytest.approx(0.3)
+    assert not loaded.learns_ent_coef
+    for name in ["actor.optimizer", "critic.optimizer", "ent_coef_optimizer"]:
+        original = model.get_parameters()[name]["state"]
+        restored = loaded.get_parameters()[name]["state"]
+        assert original.keys() == restored.keys() and len(original) > 0
+        for key in original:
+            for field in ("exp_avg", "exp_avg_sq", "step"):
+                assert th.equal(original[key][field], restored[key][field]), (name, key, field)
+    assert loaded.critic_type == "gaussian" and loaded.policy_delay == model.policy_delay
+
+
+def test_save_load_gives_identical_predictions_and_resumes_with_the_buffer(tmp_path):
+    model = small_dsac()
+    model.learn(300)
+    obs = np.stack([model.observation_space.sample() for _ in range(16)])
+    model.save(tmp_path / "model.zip")
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+
+    loaded = DSAC.load(tmp_path / "model.zip", env=make_vec_env("Pendulum-v1", n_envs=1))
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    loaded.load_replay_buffer(tmp_path / "buffer.pkl")
+    assert loaded.replay_buffer.size() == model.replay_buffer.size() == 300
+    np.testing.assert_array_equal(loaded.replay_buffer.observations[:300], model.replay_buffer.observations[:300])
+
+    n_updates = loaded._n_updates
+    loaded.learn(100, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 400
+    assert loaded._n_updates == n_updates + 100
+    assert loaded.replay_buffer.size() == 400
+
+
+@pytest.mark.parametrize("vec_env_cls", [DummyVecEnv, SubprocVecEnv])
+def test_two_envs_train(vec_env_cls):
+    env = make_vec_env("Pendulum-v1", n_envs=2, vec_env_cls=vec_env_cls, seed=0)
+    model = small_dsac(env)
+    model.learn(200)
+    assert model.num_timesteps == 200
+    # Two transitions per env step land in the buffer, one per env
+    assert model.replay_buffer.size() == 100 and model.replay_buffer.n_envs == 2
+    assert model._n_updates > 0
+    env.close()
+
+
+def test_the_same_seed_gives_the_same_weights():
+    def trained() -> dict[str, th.Tensor]:
+        model = small_dsac(make_vec_env("Pendulum-v1", n_envs=2), seed=3)
+        model.learn(300)
+        return model.policy.state_dict()
+
+    first, second = trained(), trained()
+    assert first.keys() == second.keys()
+    for key in first:
+        assert th.equal(first[key], second[key]), key
+
+
+def test_humanoid_runs():
+    model = DSAC("MlpPolicy", "Humanoid-v4", learning_starts=100, seed=0)
+    model.learn(300)
+    assert model.num_timesteps == 300
+    assert model._n_updates == 200
+    assert np.isfinite(model.logger.name_to_value.get("train/critic_loss", 0.0))
+
+
+@pytest.mark.slow
+def test_dsac_learns_pendulum():
+    # Random policies score about -1200 on Pendulum-v1; a working agent swings up (> -400).
+    model = DSAC("MlpPolicy", "Pendulum-v1", learning_rate=1e-3, seed=0)
+    model.learn(6000)
+    mean_return, _ = evaluate_policy(model, gym.make("Pendulum-v1"), n_eval_episodes=10, deterministic=True)
+    assert mean_return > -400, mean_return
+
+
+BAD_ARGUMENTS = [
+    (dict(policy_delay=0), "policy_delay must be an integer >= 1"),
+    (dict(policy_delay=1.5), "policy_delay must be an integer >= 1"),
+    (dict(reward_scale=0.0), "reward_scale must be a finite float > 0"),
+    (dict(reward_scale=-0.2), "reward_scale must be a finite float > 0"),
+    (dict(tau_b=0.0), r"tau_b must be in \(0, 1\]"),
+    (dict(tau_b=1.5), r"tau_b must be in \(0, 1\]"),
+    (dict(clip_bound=-10.0), "clip_bound must be 'adaptive' or a float > 0"),
+    (dict(clip_bound="fixed"), "clip_bound must be 'adaptive' or a float > 0"),
+    (dict(critic_type="categorical"), r"critic_type must be one of \('gaussian',\)"),
+    (dict(ent_coef="autox"), "ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>'"),
+    (dict(ent_coef="auto_-1"), "ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>'"),
+    (dict(ent_coef=0.0), "ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>'"),
+    (dict(target_entropy="high"), "target_entropy must be 'auto' or a float"),
+    (dict(ent_coef_learning_rate=0), "ent_coef_learning_rate must be > 0"),
+]
+
+
+@pytest.mark.parametrize(("kwargs", "message"), BAD_ARGUMENTS)
+def test_bad_arguments_raise_naming_them(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        DSAC("MlpPolicy", "Pendulum-v1", **kwargs)
+
+
+def test_a_discrete_action_space_is_refused():
+    with pytest.raises(TypeError, match=r"env.action_space must be a gymnasium.spaces.Box, got Discrete\(2\)"):
+        DSAC("MlpPolicy", "CartPole-v1")

@@ -1,0 +1,96 @@
+"""The DSAC-T formulas of sb3_dsac.common.distributional on hand-made tensors."""
+
+import pytest
+import torch as th
+
+from sb3_dsac.common.distributional import (
+    LOSS_EPS,
+    clip_target_sample,
+    gaussian_critic_loss,
+    gaussian_td_targets,
+    update_running_std,
+)
+
+
+def test_critic_loss_gradients_equal_closed_forms():
+    mean = th.tensor([[1.0, -0.5], [2.0, 0.3], [0.0, 4.0]], requires_grad=True)
+    std = th.tensor([[0.5, 1.5], [2.0, 0.2], [1.0, 3.0]], requires_grad=True)
+    target_mean = th.tensor([[1.5], [-1.0], [2.0]])
+    target_clipped = th.tensor([[0.2, 1.0], [2.5, 0.0], [-1.0, 5.0]])
+    std_bar = th.tensor([0.8, 1.7])
+    loss = gaussian_critic_loss(mean, std, target_mean, target_clipped, std_bar)
+    loss.backward()
+
+    batch = mean.shape[0]
+    w = std_bar.square() + LOSS_EPS
+    m, s = mean.detach(), std.detach()
+    expected_dmu = w * (m - target_mean) / (s.square() + LOSS_EPS) / batch
+    expected_dsigma = w * (s.square() - (m - target_clipped).square()) / (s.pow(3) + LOSS_EPS) / batch
+    assert th.allclose(mean.grad, expected_dmu, atol=1e-6)
+    assert th.allclose(std.grad, expected_dsigma, atol=1e-6)
+    # The weights w are constants: no gradient flows into sigma_bar or the targets
+    assert not std_bar.requires_grad
+
+
+def test_targets_take_the_twin_with_the_smaller_mean_and_mask_terminals():
+    th.manual_seed(0)
+    next_mean = th.tensor([[5.0, 3.0], [-1.0, 2.0], [4.0, 7.0]])
+    # The twin with the larger mean has a huge std: a sample from it would be far from its mean
+    next_std = th.tensor([[1e6, 0.0], [0.0, 1e6], [0.0, 1e6]])
+    next_log_prob = th.tensor([[-1.0], [0.5], [2.0]])
+    rewards = th.tensor([[1.0], [2.0], [3.0]])
+    dones = th.tensor([[0.0], [0.0], [1.0]])
+    alpha = th.tensor(0.5)
+    target_mean, target_sample = gaussian_td_targets(next_mean, next_std, next_log_prob, rewards, dones, 0.9, alpha)
+
+    soft_next = th.tensor([[3.0], [-1.0], [4.0]]) - 0.5 * next_log_prob
+    expected = rewards + 0.9 * th.tensor([[1.0], [1.0], [0.0]]) * soft_next
+    assert th.allclose(target_mean, expected)
+    # std 0 on the chosen twin: the sample equals the mean target
+    assert th.allclose(target_sample, expected)
+    # A terminal transition is the reward alone
+    assert target_mean[2, 0] == 3.0
+
+
+def test_targets_use_per_transition_discounts():
+    next_mean = th.tensor([[2.0, 2.0], [2.0, 2.0]])
+    next_std = th.zeros(2, 2)
+    zeros = th.zeros(2, 1)
+    discounts = th.tensor([[0.5], [0.25]])
+    target_mean, _ = gaussian_td_targets(next_mean, next_std, zeros, th.ones(2, 1), zeros, discounts, th.tensor(1.0))
+    assert th.allclose(target_mean, th.tensor([[2.0], [1.5]]))
+
+
+def test_sampled_target_noise_is_clipped_to_three_std():
+    th.manual_seed(0)
+    n = 200_000
+    next_mean = th.zeros(n, 2)
+    next_std = th.ones(n, 2)
+    zeros = th.zeros(n, 1)
+    _, target_sample = gaussian_td_targets(next_mean, next_std, zeros, zeros, zeros, 1.0, th.tensor(0.0))
+    assert target_sample.abs().max() <= 3.0
+    assert target_sample.abs().max() > 2.9  # the clip is reached, not a smaller spread
+    assert abs(target_sample.std().item() - 0.9975) < 0.005  # std of N(0,1) clamped at +-3
+
+
+@pytest.mark.parametrize("bound", [0.5, th.tensor([0.5, 2.0])])
+def test_clipping_keeps_the_sample_within_b_of_the_mean(bound):
+    mean = th.tensor([[0.0, 10.0], [1.0, -1.0]])
+    target_sample = th.tensor([[3.0], [0.8]])
+    clipped = clip_target_sample(target_sample, mean, bound)
+    b = bound if isinstance(bound, th.Tensor) else th.full((2,), bound)
+    assert th.all((clipped - mean).abs() <= b + 1e-6)
+    # Inside the bound the sample is kept as it is
+    assert clipped[1, 0] == pytest.approx(0.8)
+    assert clipped[0, 0] == pytest.approx(0.5)
+    assert clipped[0, 1] == pytest.approx(10.0 - b[1].item())
+
+
+def test_running_std_starts_at_the_first_batch_then_follows_its_running_mean():
+    std_bar = th.tensor([-1.0, -1.0])
+    batch1 = th.tensor([[1.0, 2.0], [3.0, 4.0]])
+    std_bar = update_running_std(std_bar, batch1, 0.1)
+    assert th.allclose(std_bar, th.tensor([2.0, 3.0]))
+    batch2 = th.tensor([[5.0, 0.0], [7.0, 0.0]])
+    std_bar = update_running_std(std_bar, batch2, 0.1)
+    assert th.allclose(std_bar, th.tensor([0.9 * 2.0 + 0.1 * 6.0, 0.9 * 3.0]))
