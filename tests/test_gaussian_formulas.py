@@ -94,3 +94,20 @@ def test_running_std_starts_at_the_first_batch_then_follows_its_running_mean():
     batch2 = th.tensor([[5.0, 0.0], [7.0, 0.0]])
     std_bar = update_running_std(std_bar, batch2, 0.1)
     assert th.allclose(std_bar, th.tensor([0.9 * 2.0 + 0.1 * 6.0, 0.9 * 3.0]))
+
+
+def test_actor_log_prob_matches_sb3_squashed_gaussian():
+    from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
+
+    from sb3_dsac import DSAC
+
+    model = DSAC("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[16]), seed=0)
+    obs = th.randn(64, 3)
+    th.manual_seed(1)
+    actions, log_prob = model.actor.action_log_prob(obs)
+    mean, log_std, _ = model.actor.get_action_dist_params(obs)
+    reference = SquashedDiagGaussianDistribution(1).proba_distribution(mean, log_std)
+    th.manual_seed(1)
+    expected_actions = reference.sample()
+    assert th.allclose(actions, expected_actions)
+    assert th.allclose(log_prob, reference.log_prob(expected_actions, reference.gaussian_actions), atol=1e-5)

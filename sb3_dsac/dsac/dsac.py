@@ -14,7 +14,6 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples
 from stable_baselines3.common.utils import get_parameters_by_name
-from stable_baselines3.sac.policies import Actor
 
 from sb3_dsac.common.distributional import (
     CLIP_BOUND_STDS,
@@ -23,7 +22,7 @@ from sb3_dsac.common.distributional import (
     gaussian_td_targets,
     update_running_std,
 )
-from sb3_dsac.dsac.policies import CnnPolicy, DSACPolicy, MlpPolicy, MultiInputPolicy, check_critic_type
+from sb3_dsac.dsac.policies import CnnPolicy, DSACActor, DSACPolicy, MlpPolicy, MultiInputPolicy, check_critic_type
 
 SelfDSAC = TypeVar("SelfDSAC", bound="DSAC")
 
@@ -106,7 +105,7 @@ class DSAC(OffPolicyAlgorithm):
         "MultiInputPolicy": MultiInputPolicy,
     }
     policy: DSACPolicy
-    actor: Actor
+    actor: DSACActor
 
     def __init__(
         self,

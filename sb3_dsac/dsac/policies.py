@@ -2,13 +2,15 @@
 
 from typing import Any
 
+import math
+
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BaseModel
 from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, NatureCNN
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
-from stable_baselines3.sac.policies import SACPolicy
+from stable_baselines3.sac.policies import Actor, SACPolicy
 from torch import nn
 from torch.nn import functional as F
 
@@ -18,6 +20,8 @@ from sb3_dsac.common.torch_layers import BatchedMLP
 CRITIC_TYPES = ("gaussian",)
 #: DSAC-T's networks (DSAC-v2 / GOPS MuJoCo scripts): 3 hidden layers of 256 units, GELU.
 DEFAULT_NET_ARCH = [256, 256, 256]
+#: Optimisers that get ``fused=True`` when no ``optimizer_kwargs`` are given.
+FUSED_OPTIMIZERS = (th.optim.Adam, th.optim.AdamW)
 
 
 def check_critic_type(critic_type: str) -> str:
@@ -25,6 +29,29 @@ def check_critic_type(critic_type: str) -> str:
     if critic_type not in CRITIC_TYPES:
         raise ValueError(f"critic_type must be one of {CRITIC_TYPES}, got {critic_type!r}")
     return critic_type
+
+
+class DSACActor(Actor):
+    """
+    SB3 SAC's tanh-Gaussian actor with a leaner :meth:`action_log_prob`.
+
+    The log-probability is SB3's ``log N(u; mu, sigma) - sum log(1 - tanh(u)^2 + 1e-6)`` written
+    with the sampling noise directly, without building a ``torch.distributions.Normal`` (whose
+    argument validation costs a dozen small ops per call); values and gradients are the same.
+    gSDE uses SB3's path unchanged.
+    """
+
+    #: The epsilon of SB3's squash correction
+    SQUASH_EPS = 1e-6
+
+    def action_log_prob(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
+        if self.use_sde:
+            return super().action_log_prob(obs)
+        mean_actions, log_std, _ = self.get_action_dist_params(obs)
+        noise = th.randn_like(mean_actions)
+        actions = th.tanh(mean_actions + log_std.exp() * noise)
+        log_prob = -0.5 * noise.square() - log_std - 0.5 * math.log(2 * math.pi) - th.log(1 - actions.square() + self.SQUASH_EPS)
+        return actions, log_prob.sum(dim=1)
 
 
 class GaussianCritic(BaseModel):
@@ -91,9 +118,11 @@ class DSACPolicy(SACPolicy):
     :param critic_type: ``"gaussian"`` (DSAC-T)
     :param kwargs: Every other :class:`~stable_baselines3.sac.policies.SACPolicy` argument
         (``use_sde``, ``log_std_init``, ``features_extractor_class``, ``optimizer_class``,
-        ``optimizer_kwargs``, ``n_critics``, ``share_features_extractor``, ...)
+        ``optimizer_kwargs``, ``n_critics``, ``share_features_extractor``, ...). Adam and AdamW
+        default to ``optimizer_kwargs=dict(fused=True)``.
     """
 
+    actor: DSACActor
     critic: GaussianCritic
     critic_target: GaussianCritic
 
@@ -109,6 +138,9 @@ class DSACPolicy(SACPolicy):
     ):
         # Set before SACPolicy.__init__, which builds the critics through make_critic()
         self.critic_type = check_critic_type(critic_type)
+        if kwargs.get("optimizer_kwargs") is None and kwargs.get("optimizer_class", th.optim.Adam) in FUSED_OPTIMIZERS:
+            # One fused kernel per step instead of a loop over parameters: about 10 % faster here
+            kwargs["optimizer_kwargs"] = {"fused": True}
         super().__init__(
             observation_space,
             action_space,
@@ -126,6 +158,10 @@ class DSACPolicy(SACPolicy):
             share_features_extractor=self.share_features_extractor,
         )
         return data
+
+    def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> DSACActor:
+        actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
+        return DSACActor(**actor_kwargs).to(self.device)
 
     def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> GaussianCritic:  # type: ignore[override]
         critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
