@@ -15,6 +15,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples
 from stable_baselines3.common.utils import get_parameters_by_name
 
+from sb3_dsac.common.checks import is_finite_number, is_positive_int, is_positive_number
 from sb3_dsac.common.distributional import (
     CLIP_BOUND_STDS,
     clip_target_sample,
@@ -205,19 +206,19 @@ class DSAC(OffPolicyAlgorithm):
         """Raise a ``ValueError`` naming the first invalid argument and what is allowed."""
         if _initial_ent_coef(self.ent_coef) is None:
             raise ValueError(f"ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>', got {self.ent_coef!r}")
-        if not _is_positive_number(self.ent_coef_learning_rate):
+        if not is_positive_number(self.ent_coef_learning_rate):
             raise ValueError(f"ent_coef_learning_rate must be > 0, got {self.ent_coef_learning_rate!r}")
-        if self.target_entropy != "auto" and not _is_finite_number(self.target_entropy):
+        if self.target_entropy != "auto" and not is_finite_number(self.target_entropy):
             raise ValueError(f"target_entropy must be 'auto' or a float, got {self.target_entropy!r}")
-        if isinstance(self.policy_delay, bool) or not isinstance(self.policy_delay, int | np.integer) or self.policy_delay < 1:
+        if not is_positive_int(self.policy_delay):
             raise ValueError(f"policy_delay must be an integer >= 1, got {self.policy_delay!r}")
-        if not _is_positive_number(self.reward_scale):
+        if not is_positive_number(self.reward_scale):
             raise ValueError(f"reward_scale must be a finite float > 0, got {self.reward_scale!r}")
-        if self.clip_bound != "adaptive" and not _is_positive_number(self.clip_bound):
+        if self.clip_bound != "adaptive" and not is_positive_number(self.clip_bound):
             raise ValueError(f"clip_bound must be 'adaptive' or a float > 0, got {self.clip_bound!r}")
-        if not _is_finite_number(self.tau_b) or not 0.0 < self.tau_b <= 1.0:
+        if not is_finite_number(self.tau_b) or not 0.0 < self.tau_b <= 1.0:
             raise ValueError(f"tau_b must be in (0, 1], got {self.tau_b!r}")
-        if not isinstance(self.update_stats_window, int | np.integer) or self.update_stats_window < 1:
+        if not is_positive_int(self.update_stats_window):
             raise ValueError(f"update_stats_window must be an integer >= 1, got {self.update_stats_window!r}")
 
     def _setup_model(self) -> None:
@@ -272,7 +273,7 @@ class DSAC(OffPolicyAlgorithm):
 
         :param value: The new entropy coefficient, a finite float > 0
         """
-        if not _is_positive_number(value):
+        if not is_positive_number(value):
             raise ValueError(f"ent_coef value must be a finite float > 0, got {value!r}")
         with th.no_grad():
             self.log_ent_coef.fill_(math.log(float(value)))
@@ -418,14 +419,6 @@ class DSAC(OffPolicyAlgorithm):
         return state_dicts, ["log_ent_coef", "return_std_bar"]
 
 
-def _is_finite_number(value: Any) -> bool:
-    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def _is_positive_number(value: Any) -> bool:
-    return _is_finite_number(value) and value > 0
-
-
 def _initial_ent_coef(ent_coef: Any) -> float | None:
     """The initial alpha of an ``ent_coef`` argument (a float, "auto" or "auto_<x>"), None if invalid."""
     if isinstance(ent_coef, str):
@@ -437,4 +430,4 @@ def _initial_ent_coef(ent_coef: Any) -> float | None:
         except ValueError:
             return None
         return value if prefix == "auto" and math.isfinite(value) and value > 0 else None
-    return float(ent_coef) if _is_positive_number(ent_coef) else None
+    return float(ent_coef) if is_positive_number(ent_coef) else None

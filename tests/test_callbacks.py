@@ -1,0 +1,256 @@
+"""The paper's alpha controllers: their rules, the signal, and their effect on real runs."""
+
+import math
+
+import numpy as np
+import pytest
+import torch as th
+from sb3_contrib import TQC
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+
+from sb3_dsac import DSAC
+from sb3_dsac.callbacks import (
+    STATE_ATTRIBUTE,
+    ExponentialAdaptiveAlpha,
+    ExponentialDecayAlpha,
+    LinearAdaptiveAlpha,
+    LinearDecayAlpha,
+    MultiplicativeAlpha,
+    population_variance,
+)
+
+SMALL = dict(learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
+
+
+def run_rule(controller, alpha0: float, variances: list[float]) -> list[float]:
+    alphas, alpha = [], alpha0
+    for epoch, variance in enumerate(variances, start=1):
+        alpha = controller.step(alpha, variance, epoch)
+        alphas.append(alpha)
+    return alphas
+
+
+def test_population_variance_is_eq_21():
+    window = [1.0, 2.0, 4.0, 7.0]
+    mean = 3.5
+    expected = ((1 - mean) ** 2 + (2 - mean) ** 2 + (4 - mean) ** 2 + (7 - mean) ** 2) / 4
+    assert population_variance(window) == pytest.approx(expected)
+    assert population_variance(window) == pytest.approx(5.25)
+    assert math.isnan(population_variance([1.0]))
+
+
+def test_linear_decay_subtracts_gamma_and_clamps():
+    controller = LinearDecayAlpha(gamma_decay=0.3, alpha_min=0.05, alpha_max=1.0)
+    assert run_rule(controller, 1.0, [9.0, 0.0, 0.2, 0.2]) == pytest.approx([0.7, 0.4, 0.1, 0.05])
+
+
+def test_exponential_decay_compounds_exp_minus_lambda_i():
+    controller = ExponentialDecayAlpha(decay_rate=0.1, alpha_min=1e-3, alpha_max=1.0)
+    expected, alpha = [], 0.8
+    for i in (1, 2, 3):
+        alpha *= math.exp(-0.1 * i)
+        expected.append(alpha)
+    assert run_rule(controller, 0.8, [0.0, 5.0, 0.2]) == pytest.approx(expected)
+    assert expected[-1] == pytest.approx(0.8 * math.exp(-0.6))
+
+
+def test_linear_adaptive_moves_by_beta_times_the_band_error():
+    controller = LinearAdaptiveAlpha(beta=0.5, v_low=0.05, v_high=0.5, alpha_min=0.01, alpha_max=0.3)
+    variances = [0.01, 0.2, 0.9, 0.05, 0.5, 10.0, 0.0]
+    expected = [
+        0.2 + 0.5 * 0.04,  # below the band: up
+        0.22,  # inside: unchanged
+        0.22 - 0.5 * 0.4,  # above: down
+        0.02,  # on the lower edge: inside
+        0.02,  # on the upper edge: inside
+        0.01,  # far above: clamped at alpha_min
+        0.01 + 0.5 * 0.05,
+    ]
+    assert run_rule(controller, 0.2, variances) == pytest.approx(expected)
+    # and alpha_max clamps from above
+    assert controller.step(0.29, -100.0, 1) == pytest.approx(0.3)
+
+
+def test_exponential_adaptive_multiplies_by_exp_of_the_band_error():
+    controller = ExponentialAdaptiveAlpha(beta=2.0, v_low=0.1, v_high=1.0, alpha_min=1e-3, alpha_max=0.5)
+    variances = [0.0, 0.5, 3.0, 0.1, -1.0]
+    a1 = 0.2 * math.exp(2.0 * 0.1)
+    a3 = a1 * math.exp(-2.0 * 2.0)
+    expected = [a1, a1, a3, a3, min(a3 * math.exp(2.0 * 1.1), 0.5)]
+    assert run_rule(controller, 0.2, variances) == pytest.approx(expected)
+    assert controller.step(0.4, -10.0, 1) == 0.5
+
+
+def test_multiplicative_is_algorithm_1():
+    controller = MultiplicativeAlpha(beta_decay=0.5, beta_inc=1.5, v_low=0.05, v_high=0.5, alpha_min=0.02, alpha_max=1.0)
+    variances = [0.6, 0.6, 0.3, 0.01, 0.6, 0.6, 0.6, 0.6]
+    expected = [0.1, 0.05, 0.05, 0.075, 0.0375, 0.02, 0.02, 0.02]
+    assert run_rule(controller, 0.2, variances) == pytest.approx(expected)
+
+
+class AlphaUsedRecorder(BaseCallback):
+    """Before the controller moves alpha, note the alpha the last update logged and the controller's."""
+
+    def __init__(self, controller):
+        super().__init__()
+        self.controller = controller
+        self.pairs: list[tuple[float, float]] = []
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        used = self.model.logger.name_to_value.get("train/ent_coef")
+        if used is not None and self.model._n_updates > 0:
+            self.pairs.append((used, self.controller.state["alpha"]))
+
+
+def test_the_update_uses_the_alpha_the_controller_set():
+    model = DSAC("MlpPolicy", "Pendulum-v1", **SMALL)
+    controller = LinearAdaptiveAlpha(beta=0.002, v_low=20.0, v_high=1e4, epoch_length=20, initial_alpha=0.01, alpha_max=2.0)
+    recorder = AlphaUsedRecorder(controller)
+    model.learn(600, callback=CallbackList([recorder, controller]))
+    # The first epoch waits for two critic updates (step 53, learning_starts=50), then one every 20 steps
+    assert controller.state["epoch"] == 1 + (600 - 53) // 20
+    used, set_by_controller = np.array(recorder.pairs).T
+    assert len(used) > 400
+    np.testing.assert_allclose(used, set_by_controller, rtol=1e-6)
+    # V (the predicted return variance) is below the band every epoch: alpha rose step by step
+    assert len(np.unique(np.round(used, 6))) >= 28
+    assert np.all(np.diff(used) >= 0) and used[-1] > 0.2
+    assert not model.learns_ent_coef
+
+
+def policy_entropy(model: DSAC) -> float:
+    obs = th.as_tensor(model.replay_buffer.observations[: model.replay_buffer.size(), 0])
+    with th.no_grad():
+        _, log_prob = model.actor.action_log_prob(obs)
+    return float(-log_prob.mean())
+
+
+def test_a_controller_that_drives_alpha_high_gives_more_entropy_than_one_that_drives_it_low():
+    entropies = {}
+    for name, band in {"high": dict(v_low=1e3, v_high=1e4), "low": dict(v_low=-2.0, v_high=-1.0)}.items():
+        model = DSAC("MlpPolicy", "Pendulum-v1", learning_rate=1e-3, **SMALL)
+        controller = MultiplicativeAlpha(beta_decay=0.5, beta_inc=2.0, epoch_length=50, initial_alpha=0.1, alpha_min=1e-4, **band)
+        model.learn(1500, callback=controller)
+        entropies[name] = policy_entropy(model)
+        assert model.ent_coef_value == pytest.approx(1.0 if name == "high" else 1e-4)
+    assert entropies["high"] > entropies["low"] + 0.5, entropies
+
+
+def test_logged_keys_at_each_epoch():
+    model = DSAC("MlpPolicy", "Pendulum-v1", **SMALL)
+    controller = LinearAdaptiveAlpha(beta=0.1, epoch_length=100, variance_source="critic_loss", window=50)
+    model.learn(300, callback=controller)
+    logged = model.logger.name_to_value
+    assert logged["adapt/epoch"] == controller.state["epoch"] >= 2
+    assert logged["adapt/alpha"] == pytest.approx(model.ent_coef_value)
+    assert logged["adapt/variance"] == pytest.approx(population_variance(controller.state["signal"]))
+    assert logged["adapt/in_band"] in (0.0, 1.0)
+
+
+def test_episode_cadence_adjusts_once_per_episode():
+    model = DSAC("MlpPolicy", "Pendulum-v1", **SMALL)
+    controller = LinearDecayAlpha(gamma_decay=0.01, epoch_length="episode", variance_source="reward", initial_alpha=0.5)
+    model.learn(1000, callback=controller)  # Pendulum episodes last 200 steps
+    assert controller.state["epoch"] == 5
+    assert model.ent_coef_value == pytest.approx(0.45)
+
+
+def test_reward_signal_is_scaled_by_reward_scale():
+    model = DSAC("MlpPolicy", "Pendulum-v1", reward_scale=0.2, **SMALL)
+    controller = LinearDecayAlpha(gamma_decay=0.0, variance_source="reward", window=100, epoch_length=100)
+    model.learn(100, callback=controller)
+    raw = model.replay_buffer.rewards[:100, 0]
+    np.testing.assert_allclose(list(controller.state["signal"]), 0.2 * raw, rtol=1e-5)
+    assert controller.state["variance"] == pytest.approx(population_variance(0.2 * raw), rel=1e-5)
+
+
+def test_save_mid_run_and_resume_with_a_fresh_controller(tmp_path):
+    model = DSAC("MlpPolicy", "Pendulum-v1", **SMALL)
+    controller = ExponentialDecayAlpha(decay_rate=0.05, epoch_length=50, variance_source="reward", initial_alpha=0.5)
+    model.learn(300, callback=controller)
+    assert controller.state["epoch"] == 6
+    alpha, signal = model.ent_coef_value, list(controller.state["signal"])
+    model.save(tmp_path / "model.zip")
+
+    loaded = DSAC.load(tmp_path / "model.zip", env=model.get_env())
+    fresh = ExponentialDecayAlpha(decay_rate=0.05, epoch_length=50, variance_source="reward", initial_alpha=0.5)
+    loaded.learn(100, callback=fresh, reset_num_timesteps=False)
+    assert fresh.state["epoch"] == 8
+    assert loaded.ent_coef_value == pytest.approx(alpha * math.exp(-0.05 * 7) * math.exp(-0.05 * 8))
+    assert list(fresh.state["signal"])[: len(signal)] == signal
+    # A controller of another kind starts afresh from its own initial alpha
+    other = LinearDecayAlpha(gamma_decay=0.0, epoch_length=50, variance_source="reward", initial_alpha=0.3)
+    loaded.learn(50, callback=other, reset_num_timesteps=False)
+    assert other.state["epoch"] == 1 and loaded.ent_coef_value == pytest.approx(0.3)
+
+
+def test_on_training_end_twice_is_harmless():
+    model = DSAC("MlpPolicy", "Pendulum-v1", **SMALL)
+    controller = LinearDecayAlpha(gamma_decay=0.01, epoch_length=50, variance_source="reward", initial_alpha=0.5)
+    model.learn(100, callback=controller)
+    state = dict(controller.state)
+    controller.on_training_end()
+    controller.on_training_end()
+    assert controller.state == state and getattr(model, STATE_ATTRIBUTE) is controller.state
+
+
+@pytest.mark.parametrize("algo", [SAC, TQC])
+@pytest.mark.parametrize("ent_coef", ["auto", 0.3])
+def test_the_reward_controller_drives_sac_and_tqc(tmp_path, algo, ent_coef):
+    kwargs = dict(SMALL, policy_kwargs=dict(net_arch=[32, 32], **({"n_quantiles": 5} if algo is TQC else {})))
+    model = algo("MlpPolicy", "Pendulum-v1", ent_coef=ent_coef, **kwargs)
+    controller = LinearDecayAlpha(gamma_decay=0.02, epoch_length=50, variance_source="reward", initial_alpha=0.2)
+    model.learn(300, callback=controller)
+    assert controller.state["epoch"] == 6
+    assert model.logger.name_to_value["train/ent_coef"] == pytest.approx(0.2 - 6 * 0.02)
+    # Still loadable, alpha kept
+    model.save(tmp_path / "model.zip")
+    loaded = algo.load(tmp_path / "model.zip")
+    if ent_coef == "auto":
+        assert loaded.log_ent_coef.exp().item() == pytest.approx(0.08)
+    else:
+        assert loaded.ent_coef_tensor.item() == pytest.approx(0.08)
+
+
+def test_the_critic_loss_controller_reads_sac_losses():
+    model = SAC("MlpPolicy", "Pendulum-v1", **SMALL)
+    controller = LinearAdaptiveAlpha(beta=0.1, epoch_length=50, variance_source="critic_loss", window=20)
+    model.learn(200, callback=controller)
+    assert len(controller.state["signal"]) == 20
+    assert controller.state["epoch"] >= 2
+
+
+def test_return_source_needs_a_distributional_critic():
+    model = SAC("MlpPolicy", "Pendulum-v1", **SMALL)
+    with pytest.raises(ValueError, match="variance_source='return' needs a distributional critic"):
+        model.learn(10, callback=LinearAdaptiveAlpha(variance_source="return"))
+
+
+BAD_PARAMETERS = [
+    (LinearAdaptiveAlpha, dict(v_low=0.5, v_high=0.5), "v_low must be < v_high"),
+    (ExponentialAdaptiveAlpha, dict(v_low=1.0, v_high=0.5), "v_low must be < v_high"),
+    (LinearAdaptiveAlpha, dict(beta=-0.1), "beta must be a finite float >= 0"),
+    (ExponentialAdaptiveAlpha, dict(beta=-1.0), "beta must be a finite float >= 0"),
+    (MultiplicativeAlpha, dict(beta_decay=0.0), r"beta_decay must be in \(0, 1\]"),
+    (MultiplicativeAlpha, dict(beta_decay=1.5), r"beta_decay must be in \(0, 1\]"),
+    (MultiplicativeAlpha, dict(beta_inc=0.9), "beta_inc must be >= 1"),
+    (LinearDecayAlpha, dict(alpha_min=0.5, alpha_max=0.1), "alpha_min must be <= alpha_max"),
+    (LinearDecayAlpha, dict(alpha_min=0.0), "alpha_min must be a finite float > 0"),
+    (LinearDecayAlpha, dict(window=1), "window must be an integer >= 2"),
+    (LinearDecayAlpha, dict(variance_source="advantage"), r"variance_source must be one of \('return', 'reward', 'critic_loss'\)"),
+    (LinearDecayAlpha, dict(epoch_length=0), "epoch_length must be an integer >= 1"),
+    (LinearDecayAlpha, dict(epoch_length="rollout"), "epoch_length must be an integer >= 1"),
+    (LinearDecayAlpha, dict(gamma_decay=-0.1), "gamma_decay must be a finite float >= 0"),
+    (ExponentialDecayAlpha, dict(decay_rate=-1.0), "decay_rate must be a finite float >= 0"),
+    (LinearDecayAlpha, dict(initial_alpha=-1.0), "initial_alpha must be a finite float > 0"),
+]
+
+
+@pytest.mark.parametrize(("cls", "kwargs", "message"), BAD_PARAMETERS)
+def test_bad_parameters_raise_naming_them(cls, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        cls(**kwargs)
