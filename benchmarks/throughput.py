@@ -7,7 +7,9 @@ timed chunks of ``--chunk`` steps run interleaved, A B C A B C ..., so a noisy n
 machine hurts every algorithm alike. The table reports the median steps/s over the rounds and
 the ratio to SB3 SAC. One thread (``torch.set_num_threads(1)``), as the README explains.
 
-    python benchmarks/throughput.py --envs Humanoid-v4 Swimmer-v5 --nets sb3 paper
+    python benchmarks/throughput.py --envs Humanoid-v4 Swimmer-v5 --nets sb3 paper --algos dsac dsac-quantile sac tqc
+
+TQC runs with 2 critics of 25 quantiles (sb3-contrib's defaults), DSAC-quantile with the same.
 """
 
 import argparse
@@ -28,7 +30,9 @@ NETS: dict[str, dict[str, Any]] = {
     "sb3": dict(net_arch=[256, 256], activation_fn=nn.ReLU),
     "paper": dict(net_arch=[256] * 5, activation_fn=nn.GELU),
 }
-ALGOS = ("dsac", "sac", "tqc")
+ALGOS = ("dsac", "dsac-quantile", "sac", "tqc")
+#: Quantiles per critic of DSAC-quantile and TQC (TQC's default)
+N_QUANTILES = 25
 
 
 def make_model(algo: str, env_id: str, net: str, learning_starts: int, seed: int) -> Any:
@@ -37,10 +41,12 @@ def make_model(algo: str, env_id: str, net: str, learning_starts: int, seed: int
     policy_kwargs = dict(NETS[net])
     if algo == "dsac":
         return DSAC("MlpPolicy", env_id, policy_kwargs=policy_kwargs, **common)
+    if algo == "dsac-quantile":
+        return DSAC("MlpPolicy", env_id, critic_type="quantile", n_quantiles=N_QUANTILES, policy_kwargs=policy_kwargs, **common)
     if algo == "sac":
         return SAC("MlpPolicy", env_id, policy_kwargs=policy_kwargs, **common)
     if algo == "tqc":
-        return TQC("MlpPolicy", env_id, policy_kwargs=dict(policy_kwargs, n_quantiles=25), **common)
+        return TQC("MlpPolicy", env_id, policy_kwargs=dict(policy_kwargs, n_quantiles=N_QUANTILES), **common)
     raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
 
 
@@ -66,7 +72,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", nargs="+", default=["Humanoid-v4", "Swimmer-v5"])
     parser.add_argument("--nets", nargs="+", default=list(NETS), choices=list(NETS))
-    parser.add_argument("--algos", nargs="+", default=["dsac", "sac"], choices=ALGOS)
+    parser.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS)
     parser.add_argument("--learning-starts", type=int, default=1000)
     parser.add_argument("--warmup", type=int, default=50, help="untimed steps with updates before the timed chunks")
     parser.add_argument("--chunk", type=int, default=200, help="env steps per timed chunk")
@@ -77,15 +83,17 @@ def main() -> None:
     th.set_num_threads(args.threads)
     warnings.filterwarnings("ignore", category=DeprecationWarning)
 
-    header = ["env", "nets"] + [f"{a} steps/s" for a in args.algos] + [f"{a} / sac" for a in args.algos if a != "sac"]
+    ratios = [(a, "sac") for a in args.algos if a not in ("sac", "tqc") and "sac" in args.algos]
+    if "dsac-quantile" in args.algos and "tqc" in args.algos:
+        ratios.append(("dsac-quantile", "tqc"))
+    header = ["env", "nets"] + [f"{a} steps/s" for a in args.algos] + [f"{a} / {b}" for a, b in ratios]
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
     for env_id in args.envs:
         for net in args.nets:
             medians = run(env_id, net, args.algos, args)
             cells = [env_id, net] + [f"{medians[a]:.1f}" for a in args.algos]
-            if "sac" in medians:
-                cells += [f"{medians[a] / medians['sac']:.2f}x" for a in args.algos if a != "sac"]
+            cells += [f"{medians[a] / medians[b]:.2f}x" for a, b in ratios]
             print("| " + " | ".join(cells) + " |", flush=True)
 
 

@@ -23,6 +23,8 @@ from sb3_dsac.common.distributional import (
     gaussian_td_targets,
     update_running_std,
 )
+from sb3_dsac.common.quantile import quantile_huber_loss, quantile_td_targets
+from sb3_dsac.common.risk import RiskMeasure
 from sb3_dsac.dsac.policies import CnnPolicy, DSACActor, DSACPolicy, MlpPolicy, MultiInputPolicy, check_critic_type
 
 SelfDSAC = TypeVar("SelfDSAC", bound="DSAC")
@@ -36,7 +38,8 @@ class UpdateStatistics:
     """
 
     def __init__(self, maxlen: int = 10_000) -> None:
-        #: Batch mean of the predicted return variance sigma^2 (mean over the critics), one per update
+        #: Batch mean of the predicted return variance (sigma^2, or the variance across the quantiles;
+        #: mean over the critics), one per update
         self.return_variance: deque[float] = deque(maxlen=maxlen)
         #: Critic loss, one per update
         self.critic_loss: deque[float] = deque(maxlen=maxlen)
@@ -44,11 +47,14 @@ class UpdateStatistics:
 
 class DSAC(OffPolicyAlgorithm):
     """
-    Distributional Soft Actor-Critic with the DSAC-T refinements (Gaussian critic).
+    Distributional Soft Actor-Critic, with a Gaussian (DSAC-T) or a quantile (DSAC of Ma et al.) critic.
 
-    DSAC-T: Duan et al. 2023, https://arxiv.org/abs/2310.05858 ; twin Gaussian critics,
-    expected-value substitution for the mean target, a clipped sampled target for the
-    variance, variance-based loss weighting, and delayed actor updates. The variance-adaptive
+    ``critic_type="gaussian"``: DSAC-T, Duan et al. 2023, https://arxiv.org/abs/2310.05858 ; twin
+    Gaussian critics, expected-value substitution for the mean target, a clipped sampled target
+    for the variance, variance-based loss weighting, and delayed actor updates.
+    ``critic_type="quantile"``: Ma et al. 2020, https://arxiv.org/abs/2004.14547 ; twin quantile
+    critics trained with the quantile Huber loss against per-quantile twin-minimum targets (or
+    TQC's truncation), and risk-sensitive actor objectives. Both names are "DSAC". The variance-adaptive
     entropy controllers of "Distributional Soft Actor-Critic with Adaptive Entropy Regularization"
     drive ``alpha`` through :meth:`set_ent_coef` and read :attr:`update_stats`.
 
@@ -83,7 +89,12 @@ class DSAC(OffPolicyAlgorithm):
     :param policy_delay: The critics step every gradient step; the actor, alpha and the target
         critics every ``policy_delay`` gradient steps
     :param reward_scale: Rewards are multiplied by this inside the update (the buffer keeps raw rewards)
-    :param critic_type: ``"gaussian"`` (DSAC-T)
+    :param critic_type: ``"gaussian"`` (DSAC-T) or ``"quantile"`` (Ma et al. 2020)
+    :param n_quantiles: Quantiles per critic (quantile critic)
+    :param top_quantiles_to_drop: Quantile critic only: None takes the per-quantile twin minimum in
+        the target; an integer k pools the critics' quantiles and drops the top k per critic (TQC)
+    :param risk: Actor objective: ``"neutral"``, ``"cvar_<eta>"``, ``"wang_<eta>"`` or ``"mean_std_<lambda>"``
+        (see :mod:`sb3_dsac.common.risk`); every measure has a closed form for the Gaussian critic
     :param clip_bound: Clipping boundary b of the sampled target: ``"adaptive"`` (``b_i = 3 sigma_bar_i``,
         DSAC-T) or a positive float (fixed, the older DSAC's ``b = 10``)
     :param tau_b: Smoothing coefficient of the running mean ``sigma_bar`` of each critic's std
@@ -131,6 +142,9 @@ class DSAC(OffPolicyAlgorithm):
         policy_delay: int = 2,
         reward_scale: float = 1.0,
         critic_type: str = "gaussian",
+        n_quantiles: int = 25,
+        top_quantiles_to_drop: int | None = None,
+        risk: str = "neutral",
         clip_bound: str | float = "adaptive",
         tau_b: float = 0.005,
         update_stats_window: int = 10_000,
@@ -147,11 +161,9 @@ class DSAC(OffPolicyAlgorithm):
     ):
         check_critic_type(critic_type)
         policy_kwargs = dict(policy_kwargs or {})
-        if policy_kwargs.setdefault("critic_type", critic_type) != critic_type:
-            raise ValueError(
-                f"critic_type={critic_type!r} and policy_kwargs['critic_type']={policy_kwargs['critic_type']!r} disagree: "
-                "pass critic_type to DSAC only"
-            )
+        for name, value in (("critic_type", critic_type), ("n_quantiles", n_quantiles)):
+            if policy_kwargs.setdefault(name, value) != value:
+                raise ValueError(f"{name}={value!r} and policy_kwargs[{name!r}]={policy_kwargs[name]!r} disagree: pass {name} to DSAC only")
         super().__init__(
             policy,
             env,
@@ -188,6 +200,9 @@ class DSAC(OffPolicyAlgorithm):
         self.policy_delay = policy_delay
         self.reward_scale = reward_scale
         self.critic_type = critic_type
+        self.n_quantiles = n_quantiles
+        self.top_quantiles_to_drop = top_quantiles_to_drop
+        self.risk = risk
         self.clip_bound = clip_bound
         self.tau_b = tau_b
         self.update_stats_window = update_stats_window
@@ -218,6 +233,17 @@ class DSAC(OffPolicyAlgorithm):
             raise ValueError(f"clip_bound must be 'adaptive' or a float > 0, got {self.clip_bound!r}")
         if not is_finite_number(self.tau_b) or not 0.0 < self.tau_b <= 1.0:
             raise ValueError(f"tau_b must be in (0, 1], got {self.tau_b!r}")
+        if self.top_quantiles_to_drop is not None:
+            if self.critic_type != "quantile":
+                raise ValueError("top_quantiles_to_drop needs critic_type='quantile'; the Gaussian critic takes the twin minimum")
+            if isinstance(self.top_quantiles_to_drop, bool) or not isinstance(self.top_quantiles_to_drop, int | np.integer):
+                raise ValueError(f"top_quantiles_to_drop must be None or an integer in [0, n_quantiles), got {self.top_quantiles_to_drop!r}")
+            if not 0 <= self.top_quantiles_to_drop < self.n_quantiles:
+                raise ValueError(
+                    f"top_quantiles_to_drop must be None or an integer in [0, n_quantiles={self.n_quantiles}), "
+                    f"got {self.top_quantiles_to_drop!r}"
+                )
+        self.risk_measure = RiskMeasure.parse(self.risk)
         if not is_positive_int(self.update_stats_window):
             raise ValueError(f"update_stats_window must be an integer >= 1, got {self.update_stats_window!r}")
 
@@ -302,48 +328,89 @@ class DSAC(OffPolicyAlgorithm):
 
     def _critic_step(self, replay_data: ReplayBufferSamples, ent_coef: th.Tensor) -> th.Tensor:
         """
-        One gradient step of the Gaussian critics (SPEC section 2).
+        One gradient step of the critics; everything but the loss is shared by both critic types.
 
         :return: ``[critic_loss, return_variance, return_std, q_mean, ent_coef]`` as a tensor (no host sync)
         """
         discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+        rewards = self.reward_scale * replay_data.rewards
         with th.no_grad():
             next_actions, next_log_prob = self.actor.action_log_prob(replay_data.next_observations)
-            next_mean, next_std = self.critic_target(replay_data.next_observations, next_actions)
-            target_mean, target_sample = gaussian_td_targets(
-                next_mean,
-                next_std,
-                next_log_prob.reshape(-1, 1),
-                self.reward_scale * replay_data.rewards,
-                replay_data.dones,
-                discounts,
-                ent_coef,
-            )
-        mean, std = self.critic(replay_data.observations, replay_data.actions)
-        with th.no_grad():
-            self.return_std_bar.copy_(update_running_std(self.return_std_bar, std, self.tau_b))
-            bound = CLIP_BOUND_STDS * self.return_std_bar if self.clip_bound == "adaptive" else float(self.clip_bound)
-            target_clipped = clip_target_sample(target_sample, mean.detach(), bound)
-        critic_loss = gaussian_critic_loss(mean, std, target_mean, target_clipped, self.return_std_bar)
+            next_dist = self.critic_target(replay_data.next_observations, next_actions)
+        dist = self.critic(replay_data.observations, replay_data.actions)
+        loss_fn = self._quantile_loss if self.critic_type == "quantile" else self._gaussian_loss
+        critic_loss = loss_fn(dist, next_dist, next_log_prob.reshape(-1, 1), rewards, replay_data.dones, discounts, ent_coef)
 
         self.critic.optimizer.zero_grad()
         critic_loss.backward()
         self.critic.optimizer.step()
 
         with th.no_grad():
-            std_d = std.detach()
-            return th.stack([critic_loss.detach(), std_d.square().mean(), std_d.mean(), mean.detach().mean(), ent_coef[0]])
+            mean, std = self._moments(dist)
+            return th.stack([critic_loss.detach(), std.square().mean(), std.mean(), mean.mean(), ent_coef[0]])
+
+    def _gaussian_loss(
+        self,
+        dist: tuple[th.Tensor, th.Tensor],
+        next_dist: tuple[th.Tensor, th.Tensor],
+        next_log_prob: th.Tensor,
+        rewards: th.Tensor,
+        dones: th.Tensor,
+        discounts: th.Tensor | float,
+        ent_coef: th.Tensor,
+    ) -> th.Tensor:
+        """DSAC-T's critic loss (SPEC section 2); updates the running std ``sigma_bar`` first."""
+        mean, std = dist
+        with th.no_grad():
+            target_mean, target_sample = gaussian_td_targets(*next_dist, next_log_prob, rewards, dones, discounts, ent_coef)
+            self.return_std_bar.copy_(update_running_std(self.return_std_bar, std, self.tau_b))
+            bound = CLIP_BOUND_STDS * self.return_std_bar if self.clip_bound == "adaptive" else float(self.clip_bound)
+            target_clipped = clip_target_sample(target_sample, mean.detach(), bound)
+        return gaussian_critic_loss(mean, std, target_mean, target_clipped, self.return_std_bar)
+
+    def _quantile_loss(
+        self,
+        quantiles: th.Tensor,
+        next_quantiles: th.Tensor,
+        next_log_prob: th.Tensor,
+        rewards: th.Tensor,
+        dones: th.Tensor,
+        discounts: th.Tensor | float,
+        ent_coef: th.Tensor,
+    ) -> th.Tensor:
+        """Quantile Huber loss of every critic against the shared target quantiles (SPEC section 3)."""
+        with th.no_grad():
+            targets = quantile_td_targets(
+                next_quantiles, next_log_prob, rewards, dones, discounts, ent_coef, self.top_quantiles_to_drop
+            )
+        return quantile_huber_loss(quantiles, targets, sum_over_quantiles=True)
+
+    def _moments(self, dist: Any) -> tuple[th.Tensor, th.Tensor]:
+        """Mean and standard deviation of each predicted return distribution, each ``(batch, n_critics)``."""
+        if self.critic_type == "quantile":
+            return dist.mean(dim=-1), dist.std(dim=-1, unbiased=False)
+        return dist
+
+    def _policy_value(self, dist: Any) -> th.Tensor:
+        """The value the actor maximises: the risk measure of each critic, then the twin minimum
+        (the mean over critics with TQC's truncation, as TQC does), ``(batch, 1)``."""
+        if self.critic_type == "quantile":
+            values = self.risk_measure.quantile_value(dist)
+        else:
+            values = self.risk_measure.gaussian_value(*dist)
+        if self.top_quantiles_to_drop is not None:
+            return values.mean(dim=1, keepdim=True)
+        return values.min(dim=1, keepdim=True).values
 
     def _actor_step(self, observations: th.Tensor, ent_coef: th.Tensor) -> th.Tensor:
         """
-        One gradient step of the actor ``mean(alpha log pi - min_i mu_i)`` and, when learned, of alpha.
+        One gradient step of the actor ``mean(alpha log pi - value)`` and, when learned, of alpha.
 
         :return: ``[actor_loss, ent_coef_loss]`` (``nan`` when alpha is not learned)
         """
         actions_pi, log_prob = self.actor.action_log_prob(observations)
         log_prob = log_prob.reshape(-1, 1)
-        mean_pi, _ = self.critic(observations, actions_pi)
-        actor_loss = (ent_coef * log_prob - mean_pi.min(dim=1, keepdim=True)[0]).mean()
+        actor_loss = (ent_coef * log_prob - self._policy_value(self.critic(observations, actions_pi))).mean()
         self.actor.optimizer.zero_grad()
         # Only the actor's gradients: the critic weights get none from this loss
         actor_loss.backward(inputs=self._actor_parameters)

@@ -14,10 +14,11 @@ from stable_baselines3.sac.policies import Actor, SACPolicy
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_dsac.common.checks import is_positive_int
 from sb3_dsac.common.torch_layers import BatchedMLP
 
 #: Critic types a policy can build.
-CRITIC_TYPES = ("gaussian",)
+CRITIC_TYPES = ("gaussian", "quantile")
 #: DSAC-T's networks (DSAC-v2 / GOPS MuJoCo scripts): 3 hidden layers of 256 units, GELU.
 DEFAULT_NET_ARCH = [256, 256, 256]
 #: Optimisers that get ``fused=True`` when no ``optimizer_kwargs`` are given.
@@ -54,12 +55,10 @@ class DSACActor(Actor):
         return actions, log_prob.sum(dim=1)
 
 
-class GaussianCritic(BaseModel):
+class DistributionalCritic(BaseModel):
     """
-    Twin Gaussian return distributions ``Z_i(s, a) = N(mu_i, sigma_i^2)`` (DSAC-T).
-
-    All critics live in one :class:`~sb3_dsac.common.torch_layers.BatchedMLP`; each outputs
-    ``(mu, raw)`` and ``sigma = softplus(raw)`` as in the DSAC-T reference.
+    Base of the distributional twin critics: all critics live in one
+    :class:`~sb3_dsac.common.torch_layers.BatchedMLP` that reads ``(features(s), a)``.
 
     :param observation_space: Observation space
     :param action_space: Action space
@@ -74,6 +73,8 @@ class GaussianCritic(BaseModel):
     """
 
     features_extractor: BaseFeaturesExtractor
+    #: Outputs of each critic's network
+    output_dim: int
 
     def __init__(
         self,
@@ -90,16 +91,51 @@ class GaussianCritic(BaseModel):
         super().__init__(observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images)
         self.n_critics = n_critics
         self.share_features_extractor = share_features_extractor
-        self.q_net = BatchedMLP(n_critics, features_dim + get_action_dim(action_space), 2, net_arch, activation_fn)
+        self.q_net = BatchedMLP(n_critics, features_dim + get_action_dim(action_space), self.output_dim, net_arch, activation_fn)
+
+    def _raw_forward(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
+        """``(batch, n_critics, output_dim)``"""
+        with th.set_grad_enabled(not self.share_features_extractor):
+            features = self.extract_features(obs, self.features_extractor)
+        return self.q_net(th.cat([features, actions], dim=1))
+
+
+class GaussianCritic(DistributionalCritic):
+    """
+    Twin Gaussian return distributions ``Z_i(s, a) = N(mu_i, sigma_i^2)`` (DSAC-T): each critic
+    outputs ``(mu, raw)`` and ``sigma = softplus(raw)`` as in the DSAC-T reference.
+    Arguments as :class:`DistributionalCritic`.
+    """
+
+    output_dim = 2
 
     def forward(self, obs: PyTorchObs, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """
         :return: ``(mean, std)`` of each critic, each shaped ``(batch, n_critics)``
         """
-        with th.set_grad_enabled(not self.share_features_extractor):
-            features = self.extract_features(obs, self.features_extractor)
-        out = self.q_net(th.cat([features, actions], dim=1))
+        out = self._raw_forward(obs, actions)
         return out[..., 0], F.softplus(out[..., 1])
+
+
+class QuantileCritic(DistributionalCritic):
+    """
+    Twin quantile return distributions (Ma et al. 2020): each critic outputs ``n_quantiles``
+    quantiles at the fixed levels ``tau_hat_j = (2j + 1) / 2N``.
+
+    :param n_quantiles: Quantiles per critic
+    :param kwargs: As :class:`DistributionalCritic`
+    """
+
+    def __init__(self, *args: Any, n_quantiles: int = 25, **kwargs: Any):
+        self.output_dim = n_quantiles
+        super().__init__(*args, **kwargs)
+        self.n_quantiles = n_quantiles
+
+    def forward(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
+        """
+        :return: Quantiles ``(batch, n_critics, n_quantiles)``
+        """
+        return self._raw_forward(obs, actions)
 
 
 class DSACPolicy(SACPolicy):
@@ -115,7 +151,8 @@ class DSACPolicy(SACPolicy):
     :param lr_schedule: Learning rate schedule
     :param net_arch: Hidden layers, a list (shared shape) or ``dict(pi=[...], qf=[...])``
     :param activation_fn: Activation function
-    :param critic_type: ``"gaussian"`` (DSAC-T)
+    :param critic_type: ``"gaussian"`` (DSAC-T) or ``"quantile"`` (Ma et al. 2020)
+    :param n_quantiles: Quantiles per critic of the quantile critic
     :param kwargs: Every other :class:`~stable_baselines3.sac.policies.SACPolicy` argument
         (``use_sde``, ``log_std_init``, ``features_extractor_class``, ``optimizer_class``,
         ``optimizer_kwargs``, ``n_critics``, ``share_features_extractor``, ...). Adam and AdamW
@@ -123,8 +160,8 @@ class DSACPolicy(SACPolicy):
     """
 
     actor: DSACActor
-    critic: GaussianCritic
-    critic_target: GaussianCritic
+    critic: DistributionalCritic
+    critic_target: DistributionalCritic
 
     def __init__(
         self,
@@ -134,10 +171,14 @@ class DSACPolicy(SACPolicy):
         net_arch: list[int] | dict[str, list[int]] | None = None,
         activation_fn: type[nn.Module] = nn.GELU,
         critic_type: str = "gaussian",
+        n_quantiles: int = 25,
         **kwargs: Any,
     ):
         # Set before SACPolicy.__init__, which builds the critics through make_critic()
         self.critic_type = check_critic_type(critic_type)
+        if not is_positive_int(n_quantiles) or n_quantiles < 2:
+            raise ValueError(f"n_quantiles must be an integer >= 2, got {n_quantiles!r}")
+        self.n_quantiles = n_quantiles
         if kwargs.get("optimizer_kwargs") is None and kwargs.get("optimizer_class", th.optim.Adam) in FUSED_OPTIMIZERS:
             # One fused kernel per step instead of a loop over parameters: about 10 % faster here
             kwargs["optimizer_kwargs"] = {"fused": True}
@@ -154,6 +195,7 @@ class DSACPolicy(SACPolicy):
         data = super()._get_constructor_parameters()
         data.update(
             critic_type=self.critic_type,
+            n_quantiles=self.n_quantiles,
             normalize_images=self.normalize_images,
             share_features_extractor=self.share_features_extractor,
         )
@@ -163,8 +205,10 @@ class DSACPolicy(SACPolicy):
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
         return DSACActor(**actor_kwargs).to(self.device)
 
-    def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> GaussianCritic:  # type: ignore[override]
+    def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> DistributionalCritic:  # type: ignore[override]
         critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
+        if self.critic_type == "quantile":
+            return QuantileCritic(**critic_kwargs, n_quantiles=self.n_quantiles).to(self.device)
         return GaussianCritic(**critic_kwargs).to(self.device)
 
 
