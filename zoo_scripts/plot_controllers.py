@@ -102,7 +102,7 @@ def main() -> None:
         twin.set_yscale("log")
         finite = variances[np.isfinite(variances)]
         twin.set_ylim(min(low, finite.min()) / 2, max(high, finite.max()) * 2)
-        twin.set_ylabel("V", color="tab:red")
+        twin.set_ylabel("V", color="tab:red", rotation=0, labelpad=12)
         print(f"{name}: final alpha {alphas[-1]:.4g}, final V {variances[-1]:.4g}", flush=True)
     axes[-1].set_xlabel("env steps")
     fig.suptitle(f"Alpha controllers, Pendulum-v1, V = {args.variance_source} variance, reward scale {args.reward_scale:g}")
