@@ -76,6 +76,10 @@ def set_alpha(model: BaseAlgorithm, value: float) -> None:
             raise TypeError(f"{type(model).__name__} has no entropy coefficient: use an alpha controller with DSAC, SAC or TQC")
 
 
+#: Arguments every controller has; :attr:`AlphaController.rule_params` adds the rule's own.
+BASE_PARAMS = ("variance_source", "window", "epoch_length", "initial_alpha", "alpha_min", "alpha_max", "v_low", "v_high")
+
+
 class AlphaController(BaseCallback, ABC):
     """
     Base of the alpha controllers: the epoch cadence, the signal window, clamping, logging, state.
@@ -97,6 +101,9 @@ class AlphaController(BaseCallback, ABC):
     predicted sigma^2 of one update), so ``V`` is its mean over the window; for ``"reward"`` and
     ``"critic_loss"``, ``V`` is eq. 21 over the window.
     """
+
+    #: Names of the rule's own arguments (for :attr:`config`)
+    rule_params: tuple[str, ...] = ()
 
     def __init__(
         self,
@@ -154,6 +161,11 @@ class AlphaController(BaseCallback, ABC):
     def in_band(self, variance: float) -> bool:
         return self.v_low <= variance <= self.v_high
 
+    @property
+    def config(self) -> dict[str, Any]:
+        """The arguments of this controller; saved in its state, so a run records what drove it."""
+        return {name: getattr(self, name) for name in (*BASE_PARAMS, *self.rule_params)}
+
     # --- Callback plumbing ------------------------------------------------------------------------
 
     def _fresh_state(self) -> dict[str, Any]:
@@ -184,6 +196,7 @@ class AlphaController(BaseCallback, ABC):
             alpha = self.initial_alpha if self.initial_alpha is not None else get_alpha(self.model)
             self.state["epoch_start"] = self.model.num_timesteps
             self.state["n_updates_seen"] = self.model._n_updates
+        self.state["config"] = self.config
         # A run that restarted its step counter (reset_num_timesteps=True) starts a new epoch now
         self.state["epoch_start"] = min(self.state["epoch_start"], self.model.num_timesteps)
         self.state["n_updates_seen"] = min(self.state["n_updates_seen"], self.model._n_updates)
@@ -258,6 +271,8 @@ class LinearDecayAlpha(AlphaController):
     :param kwargs: See :class:`AlphaController`
     """
 
+    rule_params = ("gamma_decay",)
+
     def __init__(self, gamma_decay: float = 1e-3, **kwargs: Any):
         check_non_negative("gamma_decay", gamma_decay)
         self.gamma_decay = gamma_decay
@@ -276,6 +291,8 @@ class ExponentialDecayAlpha(AlphaController):
     :param kwargs: See :class:`AlphaController`
     """
 
+    rule_params = ("decay_rate",)
+
     def __init__(self, decay_rate: float = 1e-3, **kwargs: Any):
         check_non_negative("decay_rate", decay_rate)
         self.decay_rate = decay_rate
@@ -293,6 +310,8 @@ class LinearAdaptiveAlpha(AlphaController):
     :param beta: Gain (>= 0)
     :param kwargs: See :class:`AlphaController`
     """
+
+    rule_params = ("beta",)
 
     def __init__(self, beta: float = 0.01, **kwargs: Any):
         check_non_negative("beta", beta)
@@ -315,6 +334,8 @@ class ExponentialAdaptiveAlpha(AlphaController):
     :param beta: Gain (>= 0)
     :param kwargs: See :class:`AlphaController`
     """
+
+    rule_params = ("beta",)
 
     def __init__(self, beta: float = 0.1, **kwargs: Any):
         check_non_negative("beta", beta)
@@ -339,6 +360,8 @@ class MultiplicativeAlpha(AlphaController):
     :param kwargs: See :class:`AlphaController`
     """
 
+    rule_params = ("beta_decay", "beta_inc")
+
     def __init__(self, beta_decay: float = 0.99, beta_inc: float = 1.01, **kwargs: Any):
         if not is_finite_number(beta_decay) or not 0.0 < beta_decay <= 1.0:
             raise ValueError(f"beta_decay must be in (0, 1], got {beta_decay!r}")
@@ -356,3 +379,29 @@ class MultiplicativeAlpha(AlphaController):
         return alpha
 
 
+
+
+#: ``alpha_controller=dict(kind=..., **kwargs)`` names of the controllers.
+CONTROLLERS: dict[str, type[AlphaController]] = {
+    "linear_decay": LinearDecayAlpha,
+    "exponential_decay": ExponentialDecayAlpha,
+    "linear_adaptive": LinearAdaptiveAlpha,
+    "exponential_adaptive": ExponentialAdaptiveAlpha,
+    "multiplicative": MultiplicativeAlpha,
+}
+
+
+def make_alpha_controller(spec: dict[str, Any]) -> AlphaController:
+    """
+    Build a controller from ``dict(kind=<name>, **kwargs)``, the form of DSAC's ``alpha_controller``
+    argument (a constructor argument, so rl-zoo3's Optuna sampler and ``-params`` can set it).
+
+    :param spec: ``kind`` is one of :data:`CONTROLLERS`; every other key is a constructor argument
+    """
+    if not isinstance(spec, dict) or spec.get("kind") not in CONTROLLERS:
+        raise ValueError(f"alpha_controller must be None or a dict with kind in {tuple(CONTROLLERS)}, got {spec!r}")
+    kwargs = {key: value for key, value in spec.items() if key != "kind"}
+    try:
+        return CONTROLLERS[spec["kind"]](**kwargs)
+    except TypeError as error:
+        raise ValueError(f"alpha_controller={spec!r}: {error}") from None

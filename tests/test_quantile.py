@@ -24,8 +24,23 @@ def test_quantile_huber_loss_equals_the_hand_value():
     # tau 0.75: u = -0.5 (0.125, u < 0: weight |0.75 - 1| = 0.25), 2.0 (1.5, weight 0.75)
     per_target = [0.25 * 0.125 + 0.25 * 0.125, 0.25 * 2.5 + 0.75 * 1.5]
     expected = sum(per_target) / 2  # summed over the online quantiles, averaged over the targets
-    assert quantile_huber_loss(current, target, sum_over_quantiles=True).item() == pytest.approx(expected)
+    assert quantile_huber_loss(current, target).item() == pytest.approx(expected)
     assert expected == pytest.approx(0.90625)
+
+
+def test_quantile_huber_loss_value_and_gradient_equal_sb3_contrib():
+    from sb3_contrib.common.utils import quantile_huber_loss as contrib_loss
+
+    th.manual_seed(0)
+    current = (3 * th.randn(16, 2, 7)).requires_grad_(True)
+    reference = current.detach().clone().requires_grad_(True)
+    target = 3 * th.randn(16, 1, 9)
+    loss = quantile_huber_loss(current, target)
+    expected = contrib_loss(reference, target, sum_over_quantiles=True)
+    loss.backward()
+    expected.backward()
+    assert loss.item() == pytest.approx(expected.item(), rel=1e-5)
+    assert th.allclose(current.grad, reference.grad, atol=1e-6)
 
 
 def test_quantile_targets_take_the_per_quantile_twin_minimum_and_mask_terminals():

@@ -2,15 +2,54 @@
 The quantile critic's formulas (Ma et al. 2020, DSAC; QR-DQN's quantile regression).
 
 The quantile Huber loss (kappa = 1, midpoints ``tau_hat_j = (2j + 1) / 2N``, asymmetric weights
-``|tau_hat_j - 1{u < 0}|``) is sb3-contrib's ``quantile_huber_loss``, reused as it is: it is
-the same formula, already tested upstream, and TQC users get identical numerics. DSAC sums over
-the online quantiles and averages over the target quantiles (QR-DQN / Ma et al.).
+``|tau_hat_j - 1{u < 0}|``) is the formula of sb3-contrib's ``quantile_huber_loss`` with
+``sum_over_quantiles=True`` (summed over the online quantiles, averaged over the rest, as QR-DQN
+and Ma et al.). It is not reused as it is: autograd through it keeps a dozen
+``(batch, critics, N, N')`` tensors for the backward pass, which made the quantile update 1.6x
+slower than the Gaussian one here. :func:`quantile_huber_loss` computes the value and its
+closed-form gradient in one pass; the tests check both against sb3-contrib's function.
 """
 
 import torch as th
-from sb3_contrib.common.utils import quantile_huber_loss
 
 __all__ = ["quantile_huber_loss", "quantile_td_targets"]
+
+
+class _QuantileHuberLoss(th.autograd.Function):
+    """Value and gradient of the quantile Huber loss; ``target`` gets no gradient."""
+
+    @staticmethod
+    def forward(ctx, current: th.Tensor, target: th.Tensor) -> th.Tensor:  # type: ignore[override]
+        n_quantiles = current.shape[-1]
+        taus = (th.arange(n_quantiles, device=current.device, dtype=current.dtype) + 0.5) / n_quantiles
+        # u = target - current, shaped (..., N, N')
+        delta = target.unsqueeze(-2) - current.unsqueeze(-1)
+        weight = th.where(delta < 0, 1.0 - taus.unsqueeze(-1), taus.unsqueeze(-1))
+        clipped = delta.clamp(-1.0, 1.0)  # d huber / du
+        abs_clipped = clipped.abs()
+        # huber(u) = |c| (|u| - |c| / 2) with c = clip(u, -1, 1)
+        huber = abs_clipped * (delta.abs_() - 0.5 * abs_clipped)
+        scale = 1.0 / (delta.numel() / n_quantiles)  # mean over everything but the online quantiles
+        ctx.save_for_backward(-(weight * clipped).sum(dim=-1) * scale)
+        return (weight * huber).sum() * scale
+
+    @staticmethod
+    def backward(ctx, grad_output: th.Tensor) -> tuple[th.Tensor, None]:  # type: ignore[override]
+        (grad_current,) = ctx.saved_tensors
+        return grad_output * grad_current, None
+
+
+def quantile_huber_loss(current_quantiles: th.Tensor, target_quantiles: th.Tensor) -> th.Tensor:
+    """
+    ``mean_{batch, critics, k} sum_j |tau_hat_j - 1{u_jk < 0}| huber_1(u_jk)``, ``u_jk = target_k - current_j``.
+
+    :param current_quantiles: ``(batch, n_critics, N)`` (or ``(batch, N)``)
+    :param target_quantiles: ``(batch, 1, N')`` or ``(batch, n_critics, N')`` (or ``(batch, N')``); no gradient
+    :return: Scalar loss
+    """
+    if current_quantiles.ndim != target_quantiles.ndim:
+        raise ValueError(f"current_quantiles has {current_quantiles.ndim} dims, target_quantiles {target_quantiles.ndim}")
+    return _QuantileHuberLoss.apply(current_quantiles, target_quantiles.detach())
 
 
 def quantile_td_targets(

@@ -1,6 +1,7 @@
 """Distributional Soft Actor-Critic (DSAC-T) for Stable-Baselines3."""
 
 import math
+import warnings
 from collections import deque
 from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar
@@ -9,12 +10,14 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import CallbackList
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples
 from stable_baselines3.common.utils import get_parameters_by_name
 
+from sb3_dsac.callbacks import AlphaController, make_alpha_controller
 from sb3_dsac.common.checks import is_finite_number, is_positive_int, is_positive_number
 from sb3_dsac.common.distributional import (
     CLIP_BOUND_STDS,
@@ -98,6 +101,12 @@ class DSAC(OffPolicyAlgorithm):
     :param clip_bound: Clipping boundary b of the sampled target: ``"adaptive"`` (``b_i = 3 sigma_bar_i``,
         DSAC-T) or a positive float (fixed, the older DSAC's ``b = 10``)
     :param tau_b: Smoothing coefficient of the running mean ``sigma_bar`` of each critic's std
+    :param alpha_controller: Optional ``dict(kind=..., **kwargs)`` of a :mod:`sb3_dsac.callbacks`
+        controller (kinds: ``linear_decay``, ``exponential_decay``, ``linear_adaptive``,
+        ``exponential_adaptive``, ``multiplicative``) that :meth:`learn` attaches to every run, for
+        example ``dict(kind="exponential_adaptive", beta=0.5, v_low=0.05, v_high=0.5)``. As a
+        constructor argument it is saved with the model and reachable by rl-zoo3's Optuna sampler;
+        it replaces (with a warning) any controller callback given to :meth:`learn`.
     :param update_stats_window: How many gradient steps :attr:`update_stats` keeps
     :param use_sde: Whether to use generalized State Dependent Exploration (gSDE)
     :param sde_sample_freq: Sample a new gSDE noise matrix every n steps (-1: once per rollout)
@@ -147,6 +156,7 @@ class DSAC(OffPolicyAlgorithm):
         risk: str = "neutral",
         clip_bound: str | float = "adaptive",
         tau_b: float = 0.005,
+        alpha_controller: dict[str, Any] | None = None,
         update_stats_window: int = 10_000,
         use_sde: bool = False,
         sde_sample_freq: int = -1,
@@ -205,6 +215,7 @@ class DSAC(OffPolicyAlgorithm):
         self.risk = risk
         self.clip_bound = clip_bound
         self.tau_b = tau_b
+        self.alpha_controller = alpha_controller
         self.update_stats_window = update_stats_window
         self._check_arguments()
         # True once set_ent_coef() took alpha over from the dual update; saved with the model
@@ -244,6 +255,8 @@ class DSAC(OffPolicyAlgorithm):
                     f"got {self.top_quantiles_to_drop!r}"
                 )
         self.risk_measure = RiskMeasure.parse(self.risk)
+        if self.alpha_controller is not None:
+            make_alpha_controller(self.alpha_controller)  # raises naming what is wrong
         if not is_positive_int(self.update_stats_window):
             raise ValueError(f"update_stats_window must be an integer >= 1, got {self.update_stats_window!r}")
 
@@ -383,7 +396,7 @@ class DSAC(OffPolicyAlgorithm):
             targets = quantile_td_targets(
                 next_quantiles, next_log_prob, rewards, dones, discounts, ent_coef, self.top_quantiles_to_drop
             )
-        return quantile_huber_loss(quantiles, targets, sum_over_quantiles=True)
+        return quantile_huber_loss(quantiles, targets)
 
     def _moments(self, dist: Any) -> tuple[th.Tensor, th.Tensor]:
         """Mean and standard deviation of each predicted return distribution, each ``(batch, n_critics)``."""
@@ -459,12 +472,30 @@ class DSAC(OffPolicyAlgorithm):
     ) -> SelfDSAC:
         return super().learn(
             total_timesteps=total_timesteps,
-            callback=callback,
+            callback=self._with_alpha_controller(callback),
             log_interval=log_interval,
             tb_log_name=tb_log_name,
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )
+
+    def _with_alpha_controller(self, callback: MaybeCallback) -> MaybeCallback:
+        """
+        Attach the ``alpha_controller`` of this model. It is the run's controller: an
+        :class:`~sb3_dsac.callbacks.AlphaController` passed as a callback (for example a YAML
+        ``callback:`` of rl-zoo3, rebuilt with fixed arguments for every Optuna trial) is replaced
+        by it, with a warning, so the sampled controller is the one that runs.
+        """
+        if self.alpha_controller is None:
+            return callback
+        callbacks = [] if callback is None else list(callback) if isinstance(callback, list) else [callback]
+        kept = [cb for cb in (_without_controllers(cb) for cb in callbacks) if cb is not None]
+        if len(kept) != len(callbacks) or any(cb is not orig for cb, orig in zip(kept, callbacks, strict=False)):
+            warnings.warn(
+                f"alpha_controller={self.alpha_controller!r} replaces the AlphaController callback passed to learn()",
+                stacklevel=3,
+            )
+        return [*kept, make_alpha_controller(self.alpha_controller)]
 
     def _excluded_save_params(self) -> list[str]:
         return [
@@ -484,6 +515,18 @@ class DSAC(OffPolicyAlgorithm):
         if self.ent_coef_optimizer is not None:
             state_dicts.append("ent_coef_optimizer")
         return state_dicts, ["log_ent_coef", "return_std_bar"]
+
+
+def _without_controllers(callback: Any) -> Any:
+    """``callback`` without its AlphaController parts (None if nothing is left)."""
+    if isinstance(callback, AlphaController):
+        return None
+    if isinstance(callback, CallbackList):
+        kept = [cb for cb in (_without_controllers(cb) for cb in callback.callbacks) if cb is not None]
+        if len(kept) == len(callback.callbacks) and all(a is b for a, b in zip(kept, callback.callbacks, strict=True)):
+            return callback
+        return CallbackList(kept) if kept else None
+    return callback
 
 
 def _initial_ent_coef(ent_coef: Any) -> float | None:

@@ -1,0 +1,47 @@
+"""
+Start-up hook of sb3-dsac (run by ``sb3_dsac_zoo.pth``): registers DSAC with rl-zoo3 when, and
+only when, ``rl_zoo3`` is imported. Standard library only, so it costs nothing to other programs.
+Set ``SB3_DSAC_NO_ZOO_REGISTRATION=1`` to switch it off.
+"""
+
+import importlib.util
+import os
+import sys
+import warnings
+from importlib.abc import MetaPathFinder
+from types import ModuleType
+
+
+class _RegisterOnImport(MetaPathFinder):
+    """Finds ``rl_zoo3`` with the other finders, then registers DSAC right after it has executed."""
+
+    def find_spec(self, fullname, path=None, target=None):  # type: ignore[no-untyped-def]
+        if fullname != "rl_zoo3":
+            return None
+        sys.meta_path.remove(self)  # once
+        spec = importlib.util.find_spec(fullname)
+        if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
+            return spec
+        exec_module = spec.loader.exec_module
+
+        def exec_and_register(module: ModuleType) -> None:
+            exec_module(module)
+            try:
+                from sb3_dsac.zoo import register_rl_zoo3
+
+                register_rl_zoo3()
+            except Exception as error:  # never break rl-zoo3 for other algorithms
+                warnings.warn(f"sb3-dsac could not register DSAC with rl-zoo3: {error!r}", stacklevel=2)
+
+        spec.loader.exec_module = exec_and_register  # type: ignore[method-assign]
+        return spec
+
+
+def install() -> None:
+    if os.environ.get("SB3_DSAC_NO_ZOO_REGISTRATION") or "rl_zoo3" in sys.modules:
+        return
+    if not any(isinstance(finder, _RegisterOnImport) for finder in sys.meta_path):
+        sys.meta_path.insert(0, _RegisterOnImport())
+
+
+install()

@@ -1,0 +1,58 @@
+# DSAC hyperparameters for rl-zoo3 (`python -m rl_zoo3.train --algo dsac --env <id>`).
+#
+# MuJoCo tasks without a paper result run the DSAC-T baseline with the DSAC-T reference
+# settings (the DSAC defaults) and a 1e4-step warm-up. Humanoid and Swimmer carry the paper's
+# Table 2 set (5 x 256 GELU, buffer 5e5, batch 256, gamma 0.99, policy delay 2, tau 0.001,
+# reward scale 0.2, clip bound 10, 6 actor envs) with its best variant, the exponential
+# variance-adaptive controller, as a YAML callback. The other four variants of the paper are
+# `-params` overrides (README, "rl-zoo3"), for example the DSAC-T baseline:
+#   python -m rl_zoo3.train --algo dsac --env Swimmer-v4 -params callback:None
+
+Pendulum-v1:
+  n_timesteps: 20000
+  policy: 'MlpPolicy'
+  learning_rate: !!float 1e-3
+
+# DSAC-T reference settings (DSAC-v2 / GOPS MuJoCo scripts)
+mujoco-defaults: &mujoco-defaults
+  n_timesteps: !!float 1e6
+  policy: 'MlpPolicy'
+  learning_starts: 10000
+
+# The paper's Table 2
+paper-table-2: &paper-table-2
+  n_timesteps: !!float 1.5e6
+  policy: 'MlpPolicy'
+  n_envs: 6
+  buffer_size: 500000
+  batch_size: 256
+  gamma: 0.99
+  policy_delay: 2
+  tau: 0.001
+  reward_scale: 0.2
+  clip_bound: 10.0
+  learning_starts: 10000
+  policy_kwargs: "dict(net_arch=[256, 256, 256, 256, 256], activation_fn=nn.GELU)"
+  callback:
+    - sb3_dsac.callbacks.ExponentialAdaptiveAlpha:
+        beta: 1.0
+        variance_source: reward
+        window: 1000
+        epoch_length: 1000
+        initial_alpha: 0.2
+        v_low: 0.05
+        v_high: 0.5
+
+Humanoid-v4: *paper-table-2
+Humanoid-v5: *paper-table-2
+Swimmer-v4: *paper-table-2
+Swimmer-v5: *paper-table-2
+
+HalfCheetah-v4: *mujoco-defaults
+HalfCheetah-v5: *mujoco-defaults
+Ant-v4: *mujoco-defaults
+Ant-v5: *mujoco-defaults
+Hopper-v4: *mujoco-defaults
+Hopper-v5: *mujoco-defaults
+Walker2d-v4: *mujoco-defaults
+Walker2d-v5: *mujoco-defaults

@@ -1,0 +1,148 @@
+"""rl-zoo3 and Optuna, for real: the bare commands in subprocesses, tiny budgets."""
+
+import argparse
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import optuna
+import pytest
+import yaml
+
+from sb3_dsac.zoo import convert_dsac_params, default_config_path, register_rl_zoo3
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY = ["--num-threads", "1", "-params", "policy_kwargs:dict(net_arch=[32, 32])", "learning_starts:50"]
+
+
+def run(args: list[str], cwd: Path, extra_env: dict[str, str] | None = None, check: bool = True) -> subprocess.CompletedProcess:
+    """Run ``python <args>`` with this checkout first on the path (the installed start-up hook still runs)."""
+    env = {key: value for key, value in os.environ.items() if key != "SB3_DSAC_NO_ZOO_REGISTRATION"}
+    env.update(PYTHONPATH=str(ROOT), MUJOCO_GL="egl", **(extra_env or {}))
+    result = subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+    if check and result.returncode != 0:
+        raise AssertionError(f"{args} exited {result.returncode}\n{result.stdout[-3000:]}\n{result.stderr[-3000:]}")
+    return result
+
+
+def saved_data(model_zip: Path) -> dict:
+    """The JSON ``data`` of an SB3 zip, decoded the way SB3 does."""
+    from stable_baselines3.common.save_util import json_to_data
+
+    with zipfile.ZipFile(model_zip) as archive:
+        return json_to_data(archive.read("data").decode())
+
+
+def test_bare_train_writes_the_model_and_enjoy_runs_it(tmp_path):
+    run(["-m", "rl_zoo3.train", "--algo", "dsac", "--env", "Pendulum-v1", "-n", "300", "-f", "logs", *TINY], tmp_path)
+    model_zip = tmp_path / "logs" / "dsac" / "Pendulum-v1_1" / "Pendulum-v1.zip"
+    assert model_zip.is_file()
+    data = saved_data(model_zip)
+    assert data["num_timesteps"] == 300 and data["critic_type"] == "gaussian"
+    # The default hyperparameters came from this package's hyperparams/dsac.yml
+    config = yaml.load((tmp_path / "logs" / "dsac" / "Pendulum-v1_1" / "Pendulum-v1" / "config.yml").read_text(), Loader=yaml.UnsafeLoader)
+    assert dict(config)["learning_rate"] == 1e-3
+
+    result = run(["-m", "rl_zoo3.enjoy", "--algo", "dsac", "--env", "Pendulum-v1", "-f", "logs", "-n", "200", "--no-render"], tmp_path)
+    assert "Mean reward" in result.stdout or "Atari Episode Score" in result.stdout or "Episode Reward" in result.stdout
+
+
+def test_the_wrapper_works_without_the_start_up_hook_and_plain_rl_zoo3_still_works(tmp_path):
+    off = {"SB3_DSAC_NO_ZOO_REGISTRATION": "1"}
+    refused = run(["-m", "rl_zoo3.train", "--algo", "dsac", "--env", "Pendulum-v1", "-n", "100"], tmp_path, off, check=False)
+    assert refused.returncode != 0 and "invalid choice: 'dsac'" in refused.stderr
+    run(["-m", "sb3_dsac.train", "--algo", "dsac", "--env", "Pendulum-v1", "-n", "150", "-f", "logs", *TINY], tmp_path, off)
+    assert (tmp_path / "logs" / "dsac" / "Pendulum-v1_1" / "Pendulum-v1.zip").is_file()
+    # Other algorithms are untouched, with the hook on
+    run(["-m", "rl_zoo3.train", "--algo", "sac", "--env", "Pendulum-v1", "-n", "120", "-f", "logs", *TINY], tmp_path)
+    assert (tmp_path / "logs" / "sac" / "Pendulum-v1_1" / "Pendulum-v1.zip").is_file()
+
+
+def optimize(tmp_path: Path, storage: str, study: str, n_trials: int, log_path: str) -> list[str]:
+    return [
+        "-m", "rl_zoo3.train", "--algo", "dsac", "--env", "Pendulum-v1", "-n", "400", "-f", "logs",
+        "-optimize", "--n-trials", str(n_trials), "--n-jobs", "1", "--sampler", "random", "--pruner", "median",
+        "--storage", storage, "--study-name", study, "--eval-episodes", "1", "--n-evaluations", "2",
+        "--optimization-log-path", log_path, *TINY,
+    ]  # fmt: skip
+
+
+def test_optimize_on_a_journal_storage_samples_and_uses_the_controller(tmp_path):
+    storage = str(tmp_path / "study.log")
+    run(optimize(tmp_path, storage, "dsac-journal", 2, "opt"), tmp_path)
+    study = optuna.load_study(storage=optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(storage)),
+                              study_name="dsac-journal")  # fmt: skip
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(complete) == 2
+    for trial in complete:
+        assert {"beta", "v_low", "v_high", "controller"} <= trial.params.keys()
+        assert trial.params["v_low"] < trial.params["v_high"]
+        # The trial's model ran the sampled controller: its saved state records the controller's arguments
+        data = saved_data(tmp_path / "opt" / f"trial_{trial.number}" / "best_model.zip")
+        assert data["alpha_controller"] == convert_dsac_params(trial.params)["alpha_controller"]
+        state = data["alpha_controller_state"]
+        assert state["kind"] == {"linear_adaptive": "LinearAdaptiveAlpha", "exponential_adaptive": "ExponentialAdaptiveAlpha"}[
+            trial.params["controller"]
+        ]
+        for name in ("beta", "v_low", "v_high"):
+            assert state["config"][name] == pytest.approx(trial.params[name])
+        assert data["ent_coef_frozen"] is True
+
+
+def test_trial_id_replays_a_stored_trial_and_two_workers_share_a_study(tmp_path):
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    # Create the schema once, as Optuna advises before starting parallel workers on a fresh SQLite file
+    optuna.create_study(storage=storage, study_name="shared", direction="maximize")
+    # Two workers on one storage and study name, at the same time
+    commands = [optimize(tmp_path, storage, "shared", 1, f"opt{i}") for i in range(2)]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env.pop("SB3_DSAC_NO_ZOO_REGISTRATION", None)
+    workers = [subprocess.Popen([sys.executable, *cmd], cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT) for cmd in commands]
+    for worker in workers:
+        output = worker.communicate(timeout=600)[0].decode()
+        assert worker.returncode == 0, output[-3000:]
+    study = optuna.load_study(storage=storage, study_name="shared")
+    assert len([t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]) == 2
+    assert {t.number for t in study.trials} == {0, 1}
+
+    trial = study.trials[1]
+    run(["-m", "rl_zoo3.train", "--algo", "dsac", "--env", "Pendulum-v1", "-n", "120", "-f", "replay", "--num-threads", "1",
+         "--storage", storage, "--study-name", "shared", "--trial-id", "1"], tmp_path)  # fmt: skip
+    data = saved_data(tmp_path / "replay" / "dsac" / "Pendulum-v1_1" / "Pendulum-v1.zip")
+    expected = convert_dsac_params(trial.params)
+    assert data["alpha_controller"] == expected["alpha_controller"]
+    assert data["learning_rate"](1.0) == pytest.approx(trial.params["learning_rate"])
+    assert data["gamma"] == pytest.approx(1 - trial.params["one_minus_gamma"])
+    assert data["batch_size"] == 2 ** trial.params["batch_size_pow"]
+
+
+def env_entries() -> list[str]:
+    entries = yaml.safe_load(default_config_path().read_text())
+    return [key for key in entries if not key.endswith("-defaults") and not key.startswith("paper-")]
+
+
+def test_the_yaml_lists_the_paper_and_mujoco_tasks():
+    expected = {"Pendulum-v1"} | {f"{task}-v{v}" for task in ["Humanoid", "Swimmer", "HalfCheetah", "Ant", "Hopper", "Walker2d"] for v in (4, 5)}
+    assert set(env_entries()) == expected
+
+
+@pytest.mark.parametrize("env_id", env_entries())
+def test_every_yaml_entry_builds_a_model(tmp_path, env_id):
+    register_rl_zoo3()
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    args = argparse.Namespace(algo="dsac", env=env_id)
+    manager = ExperimentManager(args, "dsac", env_id, str(tmp_path), n_timesteps=10, seed=0, verbose=0)
+    model, _ = manager.setup_experiment()
+    try:
+        assert type(model).__name__ == "DSAC" and model.num_timesteps == 0
+        if env_id.startswith(("Humanoid", "Swimmer")):
+            # The paper's Table 2 set and its controller callback
+            assert (model.tau, model.reward_scale, model.clip_bound, model.n_envs) == (0.001, 0.2, 10.0, 6)
+            assert model.policy.net_arch == [256] * 5
+            controllers = [cb for cb in manager.callbacks if type(cb).__name__ == "ExponentialAdaptiveAlpha"]
+            assert len(controllers) == 1 and controllers[0].variance_source == "reward" and controllers[0].beta == 1.0
+    finally:
+        model.env.close()
