@@ -253,7 +253,10 @@ class AlphaController(BaseCallback, ABC):
             print(f"{type(self).__name__} epoch {epoch}: V={variance:.4g} alpha={alpha:.4g}")
 
     def _on_training_end(self) -> None:
-        # rl-zoo3 calls this twice: both only re-assert alpha and the state, which is idempotent
+        # rl-zoo3 calls this twice (and on callbacks a run never started): re-asserting alpha
+        # and the state is idempotent
+        if getattr(self, "model", None) is None:
+            return
         set_alpha(self.model, self.state["alpha"])
         setattr(self.model, STATE_ATTRIBUTE, self.state)
 

@@ -49,6 +49,14 @@ def test_bare_train_writes_the_model_and_enjoy_runs_it(tmp_path):
     assert "Mean reward" in result.stdout or "Atari Episode Score" in result.stdout or "Episode Reward" in result.stdout
 
 
+def test_record_video_writes_an_mp4(tmp_path):
+    no_updates = ["--num-threads", "1", "-params", "n_envs:1", "buffer_size:1000"]
+    run(["-m", "rl_zoo3.train", "--algo", "dsac", "--env", "Swimmer-v4", "-n", "100", "-f", "logs", *no_updates], tmp_path)
+    run(["-m", "rl_zoo3.record_video", "--algo", "dsac", "--env", "Swimmer-v4", "-f", "logs", "-n", "20", "-o", "video"], tmp_path)
+    videos = list((tmp_path / "video").glob("*.mp4"))
+    assert len(videos) == 1 and videos[0].stat().st_size > 1000
+
+
 def test_the_wrapper_works_without_the_start_up_hook_and_plain_rl_zoo3_still_works(tmp_path):
     off = {"SB3_DSAC_NO_ZOO_REGISTRATION": "1"}
     refused = run(["-m", "rl_zoo3.train", "--algo", "dsac", "--env", "Pendulum-v1", "-n", "100"], tmp_path, off, check=False)
