@@ -111,3 +111,23 @@ def test_actor_log_prob_matches_sb3_squashed_gaussian():
     expected_actions = reference.sample()
     assert th.allclose(actions, expected_actions)
     assert th.allclose(log_prob, reference.log_prob(expected_actions, reference.gaussian_actions), atol=1e-5)
+
+
+def test_batched_mlp_equals_separate_mlps_on_the_concatenated_input():
+    from sb3_dsac.common.torch_layers import BatchedMLP
+
+    th.manual_seed(0)
+    net = BatchedMLP(2, 7, 3, [16, 8], th.nn.ReLU)
+    obs, act = th.randn(5, 4), th.randn(5, 3)
+    out = net(obs, act)
+    assert out.shape == (5, 2, 3)
+    x = th.cat([obs, act], dim=1)
+    for i in range(2):
+        h = x
+        layers = [m for m in net.layers if hasattr(m, "weight")]
+        for k, layer in enumerate(layers):
+            h = h @ layer.weight[i] + layer.bias[i]
+            h = th.relu(h) if k < len(layers) - 1 else h
+        assert th.allclose(out[:, i], h, atol=1e-6)
+    with pytest.raises(ValueError, match="inputs have 4 features in all, the layer expects 7"):
+        net(obs)

@@ -21,17 +21,15 @@ class _QuantileHuberLoss(th.autograd.Function):
     @staticmethod
     def forward(ctx, current: th.Tensor, target: th.Tensor) -> th.Tensor:  # type: ignore[override]
         n_quantiles = current.shape[-1]
-        taus = (th.arange(n_quantiles, device=current.device, dtype=current.dtype) + 0.5) / n_quantiles
+        taus = ((th.arange(n_quantiles, device=current.device, dtype=current.dtype) + 0.5) / n_quantiles).unsqueeze(-1)
         # u = target - current, shaped (..., N, N')
         delta = target.unsqueeze(-2) - current.unsqueeze(-1)
-        weight = th.where(delta < 0, 1.0 - taus.unsqueeze(-1), taus.unsqueeze(-1))
-        clipped = delta.clamp(-1.0, 1.0)  # d huber / du
-        abs_clipped = clipped.abs()
-        # huber(u) = |c| (|u| - |c| / 2) with c = clip(u, -1, 1)
-        huber = abs_clipped * (delta.abs_() - 0.5 * abs_clipped)
-        scale = 1.0 / (delta.numel() / n_quantiles)  # mean over everything but the online quantiles
-        ctx.save_for_backward(-(weight * clipped).sum(dim=-1) * scale)
-        return (weight * huber).sum() * scale
+        clipped = delta.clamp(-1.0, 1.0)  # c = d huber / du
+        huber = clipped * th.add(delta, clipped, alpha=-0.5)  # huber(u) = c (u - c / 2)
+        weight = th.where(delta < 0, 1.0 - taus, taus)  # |tau - 1{u < 0}|
+        scale = n_quantiles / delta.numel()  # sum over the online quantiles, mean over the rest
+        ctx.save_for_backward(th.linalg.vecdot(weight, clipped, dim=-1).mul_(-scale))
+        return th.vdot(weight.reshape(-1), huber.reshape(-1)) * scale
 
     @staticmethod
     def backward(ctx, grad_output: th.Tensor) -> tuple[th.Tensor, None]:  # type: ignore[override]

@@ -41,6 +41,22 @@ class BatchedLinear(nn.Module):
         """
         return th.baddbmm(self.bias, x, self.weight)
 
+    def forward_split(self, inputs: tuple[th.Tensor, ...]) -> th.Tensor:
+        """
+        The layer applied to the concatenation of ``inputs`` (each ``(batch, d_k)``, shared by the
+        members) without building it: one ``baddbmm`` per input with its rows of the weight. So no
+        ``torch.cat`` copy is made, and a gradient with respect to one input (the actions, in the
+        actor loss) costs a product with its own rows only.
+        """
+        out, start = self.bias, 0
+        for x in inputs:
+            stop = start + x.shape[-1]
+            out = th.baddbmm(out, x.unsqueeze(0).expand(self.n_members, *x.shape), self.weight[:, start:stop])
+            start = stop
+        if start != self.in_features:
+            raise ValueError(f"inputs have {start} features in all, the layer expects {self.in_features}")
+        return out
+
     def extra_repr(self) -> str:
         return f"n_members={self.n_members}, in_features={self.in_features}, out_features={self.out_features}"
 
@@ -73,10 +89,14 @@ class BatchedMLP(nn.Module):
         layers.append(BatchedLinear(n_members, sizes[-1], output_dim))
         self.layers = nn.Sequential(*layers)
 
-    def forward(self, x: th.Tensor) -> th.Tensor:
+    def forward(self, *inputs: th.Tensor) -> th.Tensor:
         """
-        :param x: Shared input ``(batch, input_dim)``
+        :param inputs: Shared inputs ``(batch, d_k)`` whose sizes add up to ``input_dim``
+            (for a critic: the observation features and the actions)
         :return: ``(batch, n_members, output_dim)``
         """
-        out = self.layers(x.unsqueeze(0).expand(self.n_members, *x.shape))
+        first, *rest = self.layers
+        out = first.forward_split(inputs)
+        for layer in rest:
+            out = layer(out)
         return out.transpose(0, 1)

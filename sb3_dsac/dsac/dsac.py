@@ -14,6 +14,7 @@ from stable_baselines3.common.callbacks import CallbackList
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples
 from stable_baselines3.common.utils import get_parameters_by_name
 
@@ -265,6 +266,8 @@ class DSAC(OffPolicyAlgorithm):
         self._create_aliases()
         self.batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
         self.batch_norm_stats_target = get_parameters_by_name(self.critic_target, ["running_"])
+        space = self.observation_space
+        self._cast_observations = isinstance(space, spaces.Box) and not is_image_space(space) and space.dtype == np.float64
         # Cached parameter lists for the hot path (not saved: rebuilt here after loading)
         self._actor_parameters = list(self.actor.parameters())
         self._critic_parameters = list(self.critic.parameters())
@@ -328,7 +331,7 @@ class DSAC(OffPolicyAlgorithm):
         actor_stats: list[th.Tensor] = []
         for _ in range(gradient_steps):
             self._n_updates += 1
-            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            replay_data = self._as_float32(self.replay_buffer.sample(batch_size, env=self._vec_normalize_env))  # type: ignore[union-attr]
             if self.use_sde:
                 self.actor.reset_noise()
             ent_coef = self.log_ent_coef.detach().exp()
@@ -338,6 +341,17 @@ class DSAC(OffPolicyAlgorithm):
                 self._update_target()
 
         self._record_stats(th.stack(critic_stats).cpu().numpy(), th.stack(actor_stats).cpu().numpy() if actor_stats else None)
+
+    def _as_float32(self, replay_data: ReplayBufferSamples) -> ReplayBufferSamples:
+        """
+        Float64 Box observations (MuJoCo's) cast once per batch instead of in each of the five
+        feature extractions of an update; preprocessing would cast them the same way.
+        """
+        if not self._cast_observations:
+            return replay_data
+        return replay_data._replace(
+            observations=replay_data.observations.float(), next_observations=replay_data.next_observations.float()
+        )
 
     def _critic_step(self, replay_data: ReplayBufferSamples, ent_coef: th.Tensor) -> th.Tensor:
         """
@@ -503,6 +517,7 @@ class DSAC(OffPolicyAlgorithm):
             "actor",
             "critic",
             "critic_target",
+            "_cast_observations",
             "_actor_parameters",
             "_critic_parameters",
             "_critic_target_parameters",

@@ -97,7 +97,7 @@ class DistributionalCritic(BaseModel):
         """``(batch, n_critics, output_dim)``"""
         with th.set_grad_enabled(not self.share_features_extractor):
             features = self.extract_features(obs, self.features_extractor)
-        return self.q_net(th.cat([features, actions], dim=1))
+        return self.q_net(features, actions)
 
 
 class GaussianCritic(DistributionalCritic):
