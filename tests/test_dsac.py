@@ -220,6 +220,19 @@ BAD_ARGUMENTS = [
     (dict(ent_coef=0.0), "ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>'"),
     (dict(target_entropy="high"), "target_entropy must be 'auto' or a float"),
     (dict(ent_coef_learning_rate=0), "ent_coef_learning_rate must be > 0"),
+    (dict(tau=0.0), r"tau must be in \(0, 1\]"),
+    (dict(tau=1.5), r"tau must be in \(0, 1\]"),
+    (dict(gamma=1.01), r"gamma must be in \[0, 1\]"),
+    (dict(batch_size=0), "batch_size must be an integer >= 1"),
+    (dict(buffer_size=1e6), "buffer_size must be an integer >= 1"),
+    (dict(learning_starts=-1), "learning_starts must be an integer >= 0"),
+    (dict(gradient_steps=0), r"gradient_steps must be an integer >= 1, or -1"),
+    (dict(learning_rate=-1e-3), "learning_rate must be a float > 0 or a schedule"),
+    (dict(update_stats_window=0), "update_stats_window must be an integer >= 1"),
+    (dict(alpha_controller=dict(kind="cosine")), "alpha_controller must be None or a dict with kind in"),
+    (dict(alpha_controller=dict(kind="linear_adaptive", v_low=1.0, v_high=0.5)), "v_low must be < v_high"),
+    (dict(alpha_controller=dict(kind="linear_decay", gama_decay=0.1)), "unexpected keyword argument 'gama_decay'"),
+    (dict(policy_kwargs=dict(critic_type="quantile")), "critic_type='gaussian' and policy_kwargs\['critic_type'\]='quantile' disagree"),
 ]
 
 
@@ -227,6 +240,17 @@ BAD_ARGUMENTS = [
 def test_bad_arguments_raise_naming_them(kwargs, message):
     with pytest.raises(ValueError, match=message):
         DSAC("MlpPolicy", "Pendulum-v1", **kwargs)
+
+
+def test_loading_a_file_of_another_algorithm_is_refused(tmp_path):
+    from stable_baselines3 import SAC
+
+    SAC("MlpPolicy", "Pendulum-v1").save(tmp_path / "sac.zip")
+    with pytest.raises(TypeError, match="policy must be 'MlpPolicy', 'CnnPolicy', 'MultiInputPolicy' or a DSACPolicy subclass, got SACPolicy"):
+        DSAC.load(tmp_path / "sac.zip")
+    (tmp_path / "notes.zip").write_text("not a model")
+    with pytest.raises(ValueError, match="wasn't a zip-file"):
+        DSAC.load(tmp_path / "notes.zip")
 
 
 def test_a_discrete_action_space_is_refused():

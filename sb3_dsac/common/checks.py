@@ -21,6 +21,11 @@ def is_positive_int(value: Any) -> bool:
     return isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= 1
 
 
+def is_non_negative_int(value: Any) -> bool:
+    """An integer >= 0, not a bool."""
+    return isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= 0
+
+
 def check_positive(name: str, value: Any) -> None:
     """Raise ``ValueError`` naming ``name`` unless ``value`` is a finite number > 0."""
     if not is_positive_number(value):

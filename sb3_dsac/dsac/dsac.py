@@ -19,7 +19,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayB
 from stable_baselines3.common.utils import get_parameters_by_name
 
 from sb3_dsac.callbacks import AlphaController, make_alpha_controller
-from sb3_dsac.common.checks import is_finite_number, is_positive_int, is_positive_number
+from sb3_dsac.common.checks import is_finite_number, is_non_negative_int, is_positive_int, is_positive_number
 from sb3_dsac.common.distributional import (
     CLIP_BOUND_STDS,
     clip_target_sample,
@@ -109,6 +109,9 @@ class DSAC(OffPolicyAlgorithm):
         constructor argument it is saved with the model and reachable by rl-zoo3's Optuna sampler;
         it replaces (with a warning) any controller callback given to :meth:`learn`.
     :param update_stats_window: How many gradient steps :attr:`update_stats` keeps
+    :param check_inputs: Refuse (``ValueError``) observations and rewards with NaN or inf from the
+        environment. Non-finite losses always stop training with a ``FloatingPointError`` that
+        names the quantity and the gradient step.
     :param use_sde: Whether to use generalized State Dependent Exploration (gSDE)
     :param sde_sample_freq: Sample a new gSDE noise matrix every n steps (-1: once per rollout)
     :param use_sde_at_warmup: Whether to use gSDE instead of uniform sampling during warm up
@@ -159,6 +162,7 @@ class DSAC(OffPolicyAlgorithm):
         tau_b: float = 0.005,
         alpha_controller: dict[str, Any] | None = None,
         update_stats_window: int = 10_000,
+        check_inputs: bool = True,
         use_sde: bool = False,
         sde_sample_freq: int = -1,
         use_sde_at_warmup: bool = False,
@@ -171,6 +175,11 @@ class DSAC(OffPolicyAlgorithm):
         _init_setup_model: bool = True,
     ):
         check_critic_type(critic_type)
+        if isinstance(policy, type) and not issubclass(policy, DSACPolicy):
+            raise TypeError(
+                f"policy must be 'MlpPolicy', 'CnnPolicy', 'MultiInputPolicy' or a DSACPolicy subclass, got {policy.__name__}"
+                " (loading a file saved by another algorithm? load it with that algorithm's class)"
+            )
         policy_kwargs = dict(policy_kwargs or {})
         for name, value in (("critic_type", critic_type), ("n_quantiles", n_quantiles)):
             if policy_kwargs.setdefault(name, value) != value:
@@ -218,6 +227,7 @@ class DSAC(OffPolicyAlgorithm):
         self.tau_b = tau_b
         self.alpha_controller = alpha_controller
         self.update_stats_window = update_stats_window
+        self.check_inputs = check_inputs
         self._check_arguments()
         # True once set_ent_coef() took alpha over from the dual update; saved with the model
         self.ent_coef_frozen = False
@@ -231,6 +241,20 @@ class DSAC(OffPolicyAlgorithm):
 
     def _check_arguments(self) -> None:
         """Raise a ``ValueError`` naming the first invalid argument and what is allowed."""
+        if not is_finite_number(self.tau) or not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"tau must be in (0, 1], got {self.tau!r}")
+        if not is_finite_number(self.gamma) or not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], got {self.gamma!r}")
+        if not is_positive_int(self.batch_size):
+            raise ValueError(f"batch_size must be an integer >= 1, got {self.batch_size!r}")
+        if not is_positive_int(self.buffer_size):
+            raise ValueError(f"buffer_size must be an integer >= 1, got {self.buffer_size!r}")
+        if not is_non_negative_int(self.learning_starts):
+            raise ValueError(f"learning_starts must be an integer >= 0, got {self.learning_starts!r}")
+        if not (is_positive_int(self.gradient_steps) or self.gradient_steps == -1):
+            raise ValueError(f"gradient_steps must be an integer >= 1, or -1 (as many as env steps collected), got {self.gradient_steps!r}")
+        if not callable(self.learning_rate) and not is_positive_number(self.learning_rate):
+            raise ValueError(f"learning_rate must be a float > 0 or a schedule, got {self.learning_rate!r}")
         if _initial_ent_coef(self.ent_coef) is None:
             raise ValueError(f"ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>', got {self.ent_coef!r}")
         if not is_positive_number(self.ent_coef_learning_rate):
@@ -433,7 +457,7 @@ class DSAC(OffPolicyAlgorithm):
         """
         One gradient step of the actor ``mean(alpha log pi - value)`` and, when learned, of alpha.
 
-        :return: ``[actor_loss, ent_coef_loss]`` (``nan`` when alpha is not learned)
+        :return: ``[actor_loss, ent_coef_loss]`` (0 when alpha is not learned)
         """
         actions_pi, log_prob = self.actor.action_log_prob(observations)
         log_prob = log_prob.reshape(-1, 1)
@@ -450,7 +474,7 @@ class DSAC(OffPolicyAlgorithm):
             ent_coef_loss.backward()
             self.ent_coef_optimizer.step()
         else:
-            ent_coef_loss = th.full((), float("nan"), device=self.device)
+            ent_coef_loss = th.zeros((), device=self.device)
         return th.stack([actor_loss.detach(), ent_coef_loss.detach()])
 
     def _update_target(self) -> None:
@@ -461,7 +485,12 @@ class DSAC(OffPolicyAlgorithm):
                 th._foreach_copy_(self.batch_norm_stats_target, self.batch_norm_stats)
 
     def _record_stats(self, critic_stats: np.ndarray, actor_stats: np.ndarray | None) -> None:
-        """Log the means over this ``train()`` call and extend :attr:`update_stats` (one host sync)."""
+        """Check, log the means over this ``train()`` call and extend :attr:`update_stats` (one host sync)."""
+        self._check_finite(critic_stats, CRITIC_STATS, first_update=self._n_updates - len(critic_stats) + 1, every=1)
+        if actor_stats is not None:
+            first_actor_update = self._n_updates - len(critic_stats) + 1
+            first_actor_update += (-first_actor_update) % self.policy_delay
+            self._check_finite(actor_stats, ACTOR_STATS, first_update=first_actor_update, every=self.policy_delay)
         critic_loss, return_var, return_std, q_mean, ent_coef = critic_stats.T
         self.update_stats.critic_loss.extend(critic_loss.tolist())
         self.update_stats.return_variance.extend(return_var.tolist())
@@ -474,6 +503,25 @@ class DSAC(OffPolicyAlgorithm):
             self.logger.record("train/actor_loss", float(np.mean(actor_stats[:, 0])))
             if self.learns_ent_coef:
                 self.logger.record("train/ent_coef_loss", float(np.mean(actor_stats[:, 1])))
+
+    def _check_finite(self, stats: np.ndarray, names: tuple[str, ...], first_update: int, every: int) -> None:
+        """Stop training with an error naming the first non-finite quantity and its gradient step."""
+        bad = np.argwhere(~np.isfinite(stats))
+        if len(bad) == 0:
+            return
+        row, column = bad[0]
+        raise FloatingPointError(
+            f"DSAC: {names[column]} became {stats[row, column]} at gradient step {first_update + row * every} "
+            f"(env step {self.num_timesteps}); lower the learning rate or reward_scale, or check the environment"
+        )
+
+    def _store_transition(self, replay_buffer: ReplayBuffer, buffer_action: np.ndarray, new_obs: Any, reward: np.ndarray,
+                          dones: np.ndarray, infos: list[dict[str, Any]]) -> None:  # fmt: skip
+        if self.check_inputs:
+            _check_finite_input("reward", reward, self.num_timesteps)
+            _check_finite_input("observation", new_obs, self.num_timesteps)
+            _check_finite_input("observation", self._last_obs, self.num_timesteps)
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
 
     def learn(
         self: SelfDSAC,
@@ -530,6 +578,24 @@ class DSAC(OffPolicyAlgorithm):
         if self.ent_coef_optimizer is not None:
             state_dicts.append("ent_coef_optimizer")
         return state_dicts, ["log_ent_coef", "return_std_bar"]
+
+
+#: The per-update quantities of ``_critic_step`` and ``_actor_step``, in their order.
+CRITIC_STATS = ("critic_loss", "return_variance", "return_std", "q_mean", "ent_coef")
+ACTOR_STATS = ("actor_loss", "ent_coef_loss")
+
+
+def _check_finite_input(name: str, value: Any, step: int) -> None:
+    """Raise ``ValueError`` if an environment output holds NaN or inf (integer arrays cannot)."""
+    arrays = value.items() if isinstance(value, dict) else [("", value)]
+    for key, array in arrays:
+        array = np.asarray(array)
+        if np.issubdtype(array.dtype, np.floating) and not np.isfinite(array).all():
+            where = f" (key {key!r})" if key else ""
+            raise ValueError(
+                f"DSAC: the environment returned a non-finite {name}{where} at env step {step}: {array.ravel()[:8]}; "
+                "fix or wrap the environment (e.g. VecCheckNan), or pass check_inputs=False to store it anyway"
+            )
 
 
 def _without_controllers(callback: Any) -> Any:
