@@ -6,6 +6,7 @@ import pytest
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from sb3_dsac import DSAC
@@ -201,7 +202,7 @@ def test_dsac_learns_pendulum():
     # Random policies score about -1200 on Pendulum-v1; a working agent swings up (> -400).
     model = DSAC("MlpPolicy", "Pendulum-v1", learning_rate=1e-3, seed=0)
     model.learn(6000)
-    mean_return, _ = evaluate_policy(model, gym.make("Pendulum-v1"), n_eval_episodes=10, deterministic=True)
+    mean_return, _ = evaluate_policy(model, Monitor(gym.make("Pendulum-v1")), n_eval_episodes=10, deterministic=True)
     assert mean_return > -400, mean_return
 
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
 
 from sb3_dsac import DSAC
 from sb3_dsac.common.quantile import quantile_huber_loss, quantile_td_targets
@@ -174,5 +175,5 @@ def test_quantile_dsac_learns_pendulum():
     # Same budget and threshold as the Gaussian critic's learning test
     model = DSAC("MlpPolicy", "Pendulum-v1", critic_type="quantile", learning_rate=1e-3, seed=0)
     model.learn(6000)
-    mean_return, _ = evaluate_policy(model, gym.make("Pendulum-v1"), n_eval_episodes=10, deterministic=True)
+    mean_return, _ = evaluate_policy(model, Monitor(gym.make("Pendulum-v1")), n_eval_episodes=10, deterministic=True)
     assert mean_return > -400, mean_return
