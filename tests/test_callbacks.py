@@ -224,6 +224,22 @@ def test_the_critic_loss_controller_reads_sac_losses():
     assert controller.state["epoch"] >= 2
 
 
+def test_alpha_controller_replaces_a_controller_callback_and_keeps_its_settings():
+    # As in an Optuna trial: the YAML callback is rebuilt with fixed arguments, the sampled ones
+    # arrive as DSAC's alpha_controller
+    model = DSAC("MlpPolicy", "Pendulum-v1", alpha_controller=dict(kind="linear_adaptive", beta=0.3, v_low=0.1, v_high=2.0), **SMALL)
+    yaml_callback = ExponentialAdaptiveAlpha(beta=1.0, variance_source="reward", epoch_length=50, window=40, initial_alpha=0.2)
+    with pytest.warns(UserWarning, match="replaces the ExponentialAdaptiveAlpha callback"):
+        model.learn(120, callback=[yaml_callback])
+    state = model.alpha_controller_state
+    assert state["kind"] == "LinearAdaptiveAlpha" and state["epoch"] == 2
+    assert state["config"] == dict(
+        variance_source="reward", window=40, epoch_length=50, initial_alpha=0.2, alpha_min=1e-4, alpha_max=1.0,
+        v_low=0.1, v_high=2.0, beta=0.3,
+    )  # fmt: skip
+    assert not hasattr(yaml_callback, "model") or yaml_callback.model is None  # never started
+
+
 def test_return_source_needs_a_distributional_critic():
     model = SAC("MlpPolicy", "Pendulum-v1", **SMALL)
     with pytest.raises(ValueError, match="variance_source='return' needs a distributional critic"):

@@ -124,6 +124,28 @@ def test_set_ent_coef_fixes_alpha_and_stops_the_dual_update(silent_logger):
         model.set_ent_coef(-1.0)
 
 
+def test_unfreeze_ent_coef_gives_alpha_back_to_the_dual_update(silent_logger):
+    model = small_dsac(policy_delay=1)
+    model.set_logger(silent_logger)
+    fill_constant_buffer(model, reward=0.5, done=False)
+    model.set_ent_coef(0.2)
+    model.unfreeze_ent_coef()
+    assert model.learns_ent_coef
+    model.train(gradient_steps=2, batch_size=32)
+    assert model.ent_coef_value != pytest.approx(0.2, abs=1e-7)
+    with pytest.raises(ValueError, match="ent_coef=0.1 is fixed"):
+        small_dsac(ent_coef=0.1).unfreeze_ent_coef()
+
+
+def test_arguments_given_to_load_are_checked_and_take_effect(tmp_path):
+    small_dsac().save(tmp_path / "model.zip")
+    loaded = DSAC.load(tmp_path / "model.zip", risk="cvar_0.1", update_stats_window=7)
+    assert loaded.risk_measure.kind == "cvar" and loaded.risk_measure.param == 0.1
+    assert loaded.update_stats.critic_loss.maxlen == 7
+    with pytest.raises(ValueError, match="risk must be one of"):
+        DSAC.load(tmp_path / "model.zip", risk="bogus")
+
+
 def test_std_bar_and_every_optimiser_survive_save_load(tmp_path):
     model = small_dsac()
     model.learn(300)

@@ -18,7 +18,7 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples
 from stable_baselines3.common.utils import get_parameters_by_name
 
-from sb3_dsac.callbacks import AlphaController, make_alpha_controller
+from sb3_dsac.callbacks import BASE_PARAMS, CONTROLLERS, AlphaController, make_alpha_controller
 from sb3_dsac.common.checks import is_finite_number, is_non_negative_int, is_positive_int, is_positive_number
 from sb3_dsac.common.distributional import (
     CLIP_BOUND_STDS,
@@ -228,7 +228,6 @@ class DSAC(OffPolicyAlgorithm):
         self.alpha_controller = alpha_controller
         self.update_stats_window = update_stats_window
         self.check_inputs = check_inputs
-        self._check_arguments()
         # True once set_ent_coef() took alpha over from the dual update; saved with the model
         self.ent_coef_frozen = False
         self.update_stats = UpdateStatistics(update_stats_window)
@@ -237,7 +236,9 @@ class DSAC(OffPolicyAlgorithm):
         self.return_std_bar: th.Tensor
 
         if _init_setup_model:
-            self._setup_model()
+            self._setup_model()  # checks the arguments first
+        else:
+            self._check_arguments()
 
     def _check_arguments(self) -> None:
         """Raise a ``ValueError`` naming the first invalid argument and what is allowed."""
@@ -286,6 +287,12 @@ class DSAC(OffPolicyAlgorithm):
             raise ValueError(f"update_stats_window must be an integer >= 1, got {self.update_stats_window!r}")
 
     def _setup_model(self) -> None:
+        # Again here: DSAC.load(path, **kwargs) and rl-zoo3's --trained-agent set arguments after __init__
+        self._check_arguments()
+        if self.update_stats.critic_loss.maxlen != self.update_stats_window:
+            old, self.update_stats = self.update_stats, UpdateStatistics(self.update_stats_window)
+            self.update_stats.critic_loss.extend(old.critic_loss)
+            self.update_stats.return_variance.extend(old.return_variance)
         super()._setup_model()
         self._create_aliases()
         self.batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
@@ -344,6 +351,12 @@ class DSAC(OffPolicyAlgorithm):
         with th.no_grad():
             self.log_ent_coef.fill_(math.log(float(value)))
         self.ent_coef_frozen = True
+
+    def unfreeze_ent_coef(self) -> None:
+        """Let the dual (target-entropy) update drive alpha again, from its current value (``ent_coef="auto"`` only)."""
+        if self.ent_coef_optimizer is None:
+            raise ValueError(f"ent_coef={self.ent_coef!r} is fixed: only a model built with ent_coef='auto' learns alpha")
+        self.ent_coef_frozen = False
 
     # --- The update ----------------------------------------------------------------------------
 
@@ -510,7 +523,7 @@ class DSAC(OffPolicyAlgorithm):
         if len(bad) == 0:
             return
         row, column = bad[0]
-        raise FloatingPointError(
+        raise NonFiniteError(
             f"DSAC: {names[column]} became {stats[row, column]} at gradient step {first_update + row * every} "
             f"(env step {self.num_timesteps}); lower the learning rate or reward_scale, or check the environment"
         )
@@ -546,18 +559,25 @@ class DSAC(OffPolicyAlgorithm):
         Attach the ``alpha_controller`` of this model. It is the run's controller: an
         :class:`~sb3_dsac.callbacks.AlphaController` passed as a callback (for example a YAML
         ``callback:`` of rl-zoo3, rebuilt with fixed arguments for every Optuna trial) is replaced
-        by it, with a warning, so the sampled controller is the one that runs.
+        by it, with a warning. The replaced controller's settings that ``alpha_controller`` does
+        not give (signal, window, epoch, initial alpha, clamps; and its rule's own arguments when
+        the kind is the same) carry over, so a sampled ``beta`` and band tune the YAML's controller.
         """
         if self.alpha_controller is None:
             return callback
         callbacks = [] if callback is None else list(callback) if isinstance(callback, list) else [callback]
-        kept = [cb for cb in (_without_controllers(cb) for cb in callbacks) if cb is not None]
-        if len(kept) != len(callbacks) or any(cb is not orig for cb, orig in zip(kept, callbacks, strict=False)):
+        replaced: list[AlphaController] = []
+        kept = [cb for cb in (_without_controllers(cb, replaced) for cb in callbacks) if cb is not None]
+        spec = dict(self.alpha_controller)
+        if replaced:
             warnings.warn(
-                f"alpha_controller={self.alpha_controller!r} replaces the AlphaController callback passed to learn()",
+                f"alpha_controller={self.alpha_controller!r} replaces the {type(replaced[0]).__name__} callback passed to learn()",
                 stacklevel=3,
             )
-        return [*kept, make_alpha_controller(self.alpha_controller)]
+            same_kind = CONTROLLERS[spec["kind"]] is type(replaced[0])
+            inherited = {k: v for k, v in replaced[0].config.items() if k in BASE_PARAMS or same_kind}
+            spec = {**inherited, **spec}
+        return [*kept, make_alpha_controller(spec)]
 
     def _excluded_save_params(self) -> list[str]:
         return [
@@ -580,6 +600,11 @@ class DSAC(OffPolicyAlgorithm):
         return state_dicts, ["log_ent_coef", "return_std_bar"]
 
 
+class NonFiniteError(FloatingPointError, ValueError):
+    """A loss or training statistic became NaN or inf. Also a ``ValueError``, so that rl-zoo3's
+    Optuna objective prunes a diverging trial instead of stopping the study."""
+
+
 #: The per-update quantities of ``_critic_step`` and ``_actor_step``, in their order.
 CRITIC_STATS = ("critic_loss", "return_variance", "return_std", "q_mean", "ent_coef")
 ACTOR_STATS = ("actor_loss", "ent_coef_loss")
@@ -598,12 +623,13 @@ def _check_finite_input(name: str, value: Any, step: int) -> None:
             )
 
 
-def _without_controllers(callback: Any) -> Any:
-    """``callback`` without its AlphaController parts (None if nothing is left)."""
+def _without_controllers(callback: Any, removed: list[AlphaController]) -> Any:
+    """``callback`` without its AlphaController parts (None if nothing is left); those go to ``removed``."""
     if isinstance(callback, AlphaController):
+        removed.append(callback)
         return None
     if isinstance(callback, CallbackList):
-        kept = [cb for cb in (_without_controllers(cb) for cb in callback.callbacks) if cb is not None]
+        kept = [cb for cb in (_without_controllers(cb, removed) for cb in callback.callbacks) if cb is not None]
         if len(kept) == len(callback.callbacks) and all(a is b for a, b in zip(kept, callback.callbacks, strict=True)):
             return callback
         return CallbackList(kept) if kept else None
