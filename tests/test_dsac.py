@@ -250,7 +250,7 @@ BAD_ARGUMENTS = [
     (dict(buffer_size=1e6), "buffer_size must be an integer >= 1"),
     (dict(learning_starts=-1), "learning_starts must be an integer >= 0"),
     (dict(gradient_steps=0), r"gradient_steps must be an integer >= 1, or -1"),
-    (dict(learning_rate=-1e-3), "learning_rate must be a float > 0 or a schedule"),
+    (dict(learning_rate=-1e-3), "learning_rate must be a float >= 0 or a schedule"),
     (dict(update_stats_window=0), "update_stats_window must be an integer >= 1"),
     (dict(alpha_controller=dict(kind="cosine")), "alpha_controller must be None or a dict with kind in"),
     (dict(alpha_controller=dict(kind="linear_adaptive", v_low=1.0, v_high=0.5)), "v_low must be < v_high"),

@@ -254,8 +254,9 @@ class DSAC(OffPolicyAlgorithm):
             raise ValueError(f"learning_starts must be an integer >= 0, got {self.learning_starts!r}")
         if not (is_positive_int(self.gradient_steps) or self.gradient_steps == -1):
             raise ValueError(f"gradient_steps must be an integer >= 1, or -1 (as many as env steps collected), got {self.gradient_steps!r}")
-        if not callable(self.learning_rate) and not is_positive_number(self.learning_rate):
-            raise ValueError(f"learning_rate must be a float > 0 or a schedule, got {self.learning_rate!r}")
+        # 0 is allowed: rl-zoo3's enjoy loads models with learning_rate=0
+        if not callable(self.learning_rate) and not (is_finite_number(self.learning_rate) and self.learning_rate >= 0):
+            raise ValueError(f"learning_rate must be a float >= 0 or a schedule, got {self.learning_rate!r}")
         if _initial_ent_coef(self.ent_coef) is None:
             raise ValueError(f"ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>', got {self.ent_coef!r}")
         if not is_positive_number(self.ent_coef_learning_rate):
