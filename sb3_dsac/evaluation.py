@@ -1,0 +1,128 @@
+"""
+Overestimation meter: how far the critic's value is from the soft return the policy realises.
+
+At evaluation time the callback rolls out the current (stochastic) policy and, at every visited
+``(s_t, a_t)``, compares the critic's estimate ``Q(s_t, a_t)`` with the realised discounted soft
+return from there, with the entropy term as in the critic's target (from the next step on)::
+
+    G_t = sum_{k >= 0} gamma^k r_s(t+k) - alpha sum_{k >= 1} gamma^k log pi(a_{t+k} | s_{t+k})
+          [+ gamma^{T-t} (Q(s_T, a_T) - alpha log pi(a_T | s_T)) if the episode was truncated at T]
+
+``r_s`` is the reward times the model's ``reward_scale`` (the critic's units). A truncated episode
+(time limit) is bootstrapped with the critic at its last state, as the target does; a terminated
+one is not. ``q_bias = Q - G``: positive means overestimation.
+
+The estimate ``Q`` is what each algorithm's actor maximises: DSAC the twin minimum of the means
+(risk-neutral), SB3 SAC the twin minimum, sb3-contrib TQC the mean of all quantiles.
+"""
+
+import os
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_dsac.callbacks import get_alpha
+
+
+def soft_returns(
+    rewards: np.ndarray, next_log_probs: np.ndarray, gamma: float, alpha: float, bootstrap: float = 0.0
+) -> np.ndarray:
+    """
+    ``G_t`` for every step of one episode.
+
+    :param rewards: Scaled rewards ``r_s(0..T-1)``
+    :param next_log_probs: ``log pi(a_t | s_t)`` for ``t = 0..T-1`` (the first one is not used)
+    :param gamma: Discount factor
+    :param alpha: Entropy coefficient
+    :param bootstrap: Soft value at the state after the last step (0 for a termination)
+    :return: ``G_0 .. G_{T-1}``
+    """
+    returns = np.zeros(len(rewards))
+    future = bootstrap  # soft value of the state after step t, seen from step t
+    for t in range(len(rewards) - 1, -1, -1):
+        returns[t] = rewards[t] + gamma * future
+        future = returns[t] - alpha * next_log_probs[t]
+    return returns
+
+
+def q_estimate(model: BaseAlgorithm, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    """The value the algorithm's actor maximises at ``(obs, actions)``, ``(batch,)``."""
+    with th.no_grad():
+        output = model.critic(obs, actions)  # type: ignore[attr-defined]
+        if hasattr(model, "critic_type"):  # DSAC
+            mean = output[0] if isinstance(output, tuple) else output.mean(dim=-1)
+            return mean.min(dim=1).values
+        if isinstance(output, tuple):  # SAC: twin Q-values
+            return th.cat(output, dim=1).min(dim=1).values
+        return output.mean(dim=(1, 2))  # TQC: (batch, critics, quantiles)
+
+
+class QBiasCallback(BaseCallback):
+    """
+    Logs ``eval/q_bias`` (mean of ``Q - G`` over the visited pairs) and ``eval/q_bias_std`` every
+    ``eval_freq`` env steps; works with DSAC, SB3 SAC and sb3-contrib TQC.
+
+    :param eval_env: A single (not vectorised) environment of the same task, giving the
+        observations the model trains on (the same wrappers and normalisation)
+    :param eval_freq: Evaluate every this many env steps
+    :param n_episodes: Episodes per evaluation
+    :param log_path: Folder for ``q_bias.npz`` (timesteps, mean, std), or None
+    :param verbose: 1 prints each evaluation
+    """
+
+    def __init__(self, eval_env: gym.Env, eval_freq: int = 10_000, n_episodes: int = 5, log_path: str | None = None, verbose: int = 0):
+        super().__init__(verbose)
+        self.eval_env = eval_env
+        self.eval_freq = eval_freq
+        self.n_episodes = n_episodes
+        self.log_path = log_path
+        self.history: list[tuple[int, float, float]] = []
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.eval_freq == 0:
+            self.evaluate()
+        return True
+
+    def evaluate(self) -> np.ndarray:
+        """Run the episodes, log, and return every ``Q - G`` of this evaluation."""
+        biases = np.concatenate([self._episode_bias() for _ in range(self.n_episodes)])
+        mean, std = float(biases.mean()), float(biases.std())
+        self.history.append((self.num_timesteps, mean, std))
+        self.logger.record("eval/q_bias", mean)
+        self.logger.record("eval/q_bias_std", std)
+        if self.log_path is not None:
+            os.makedirs(self.log_path, exist_ok=True)
+            np.savez(os.path.join(self.log_path, "q_bias.npz"), *map(np.array, zip(*self.history, strict=True)))
+        if self.verbose >= 1:
+            print(f"q_bias at {self.num_timesteps} steps: {mean:.3f} +/- {std:.3f}")
+        return biases
+
+    def _policy_step(self, obs: np.ndarray) -> tuple[np.ndarray, float, th.Tensor]:
+        """Sample a ~ pi(.|s) in the model's [-1, 1] units; return the env action, log pi and the tensors."""
+        obs_tensor = self.model.policy.obs_to_tensor(obs)[0]
+        with th.no_grad():
+            action, log_prob = self.model.actor.action_log_prob(obs_tensor)  # type: ignore[attr-defined]
+        env_action = self.model.policy.unscale_action(action.cpu().numpy())[0]
+        return env_action, float(log_prob.item()), (obs_tensor, action)
+
+    def _episode_bias(self) -> np.ndarray:
+        gamma, alpha = float(self.model.gamma), get_alpha(self.model)
+        scale = float(getattr(self.model, "reward_scale", 1.0))
+        obs, _ = self.eval_env.reset()
+        rewards, log_probs, estimates = [], [], []
+        done = truncated = False
+        while not (done or truncated):
+            env_action, log_prob, (obs_tensor, action) = self._policy_step(obs)
+            estimates.append(float(q_estimate(self.model, obs_tensor, action)[0]))
+            log_probs.append(log_prob)
+            obs, reward, done, truncated, _ = self.eval_env.step(env_action)
+            rewards.append(scale * float(reward))
+        bootstrap = 0.0
+        if truncated and not done:
+            _, log_prob, (obs_tensor, action) = self._policy_step(obs)
+            bootstrap = float(q_estimate(self.model, obs_tensor, action)[0]) - alpha * log_prob
+        returns = soft_returns(np.array(rewards), np.array(log_probs), gamma, alpha, bootstrap)
+        return np.array(estimates) - returns

@@ -1,0 +1,75 @@
+"""The overestimation meter on constructed cases and on real SAC / TQC / DSAC models."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from sb3_contrib import TQC
+from stable_baselines3 import SAC
+
+from sb3_dsac import DSAC
+from sb3_dsac.evaluation import QBiasCallback, soft_returns
+
+TINY = dict(learning_starts=30, batch_size=16, policy_kwargs=dict(net_arch=[16, 16]), seed=0)
+
+
+class ThreeSteps(gym.Env):
+    """Reward 1 at every step; terminates (or is truncated) after three steps."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+
+    def __init__(self, truncate: bool = False):
+        self.truncate, self.t = truncate, 0
+
+    def reset(self, seed=None, options=None):
+        self.t = 0
+        return np.zeros(2, dtype=np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        end = self.t == 3
+        return np.full(2, self.t / 3, dtype=np.float32), 1.0, end and not self.truncate, end and self.truncate, {}
+
+
+def test_soft_returns_equal_the_hand_values():
+    returns = soft_returns(np.array([1.0, 2.0, 3.0]), np.array([0.5, -1.0, 2.0]), gamma=0.9, alpha=0.1)
+    # G2 = 3; G1 = 2 + 0.9 (3 - 0.1 * 2) = 4.52; G0 = 1 + 0.9 (4.52 - 0.1 * -1) = 5.158
+    np.testing.assert_allclose(returns, [5.158, 4.52, 3.0])
+    bootstrapped = soft_returns(np.array([1.0]), np.array([0.0]), gamma=0.5, alpha=0.1, bootstrap=4.0)
+    np.testing.assert_allclose(bootstrapped, [3.0])
+
+
+@pytest.mark.parametrize("truncate", [False, True])
+def test_q_bias_of_a_known_critic_equals_the_hand_value(silent_logger, truncate):
+    # Both critics output the mean 2.0 everywhere; alpha ~ 0; rewards 1 scaled by 0.5; gamma 0.9
+    model = DSAC("MlpPolicy", ThreeSteps(), gamma=0.9, reward_scale=0.5, ent_coef=1e-12, **TINY)
+    last = [m for m in model.critic.q_net.layers if hasattr(m, "weight")][-1]
+    with th.no_grad():
+        last.weight.zero_()
+        last.bias[:, 0, 0] = 2.0
+    model.set_logger(silent_logger)
+    meter = QBiasCallback(ThreeSteps(truncate), n_episodes=2)
+    meter.init_callback(model)
+    biases = meter.evaluate()
+    returns = np.array([0.5 * (1 + 0.9 + 0.81), 0.5 * (1 + 0.9), 0.5])
+    if truncate:  # bootstrapped with the critic's value 2.0 at the last state
+        returns += 2.0 * 0.9 ** np.array([3, 2, 1])
+    expected = np.tile(2.0 - returns, 2)
+    np.testing.assert_allclose(biases, expected, atol=1e-6)
+    assert model.logger.name_to_value["eval/q_bias"] == pytest.approx(expected.mean())
+    assert model.logger.name_to_value["eval/q_bias_std"] == pytest.approx(expected.std())
+
+
+@pytest.mark.parametrize("algo", [DSAC, SAC, TQC])
+def test_the_meter_runs_during_training_of_each_algorithm(tmp_path, algo):
+    kwargs = dict(TINY)
+    if algo is TQC:
+        kwargs["policy_kwargs"] = dict(net_arch=[16, 16], n_quantiles=5)
+    model = algo("MlpPolicy", "Pendulum-v1", **kwargs)
+    meter = QBiasCallback(gym.make("Pendulum-v1"), eval_freq=100, n_episodes=1, log_path=str(tmp_path))
+    model.learn(200, callback=meter)
+    assert [step for step, _, _ in meter.history] == [100, 200]
+    saved = np.load(tmp_path / "q_bias.npz")
+    np.testing.assert_array_equal(saved["arr_0"], [100, 200])
+    assert np.all(np.isfinite(saved["arr_1"])) and np.all(saved["arr_2"] >= 0)
