@@ -225,3 +225,12 @@ def test_gsde_trains_and_resamples_noise(critic):
     assert model.actor.use_sde and model._n_updates == 50
     obs = model.observation_space.sample()
     assert np.isfinite(model.predict(obs, deterministic=False)[0]).all()
+
+
+def test_n_step_returns_use_the_buffer_discounts():
+    model = tiny(n_steps=3, gamma=0.9)
+    model.learn(100)
+    assert type(model.replay_buffer).__name__ == "NStepReplayBuffer" and model._n_updates == 70
+    samples = model.replay_buffer.sample(64)
+    # gamma^3 unless the 3 steps cross an episode end (none do in the first 100 Pendulum steps)
+    assert th.allclose(samples.discounts, th.full_like(samples.discounts, 0.9**3))
