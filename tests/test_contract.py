@@ -231,6 +231,8 @@ def test_n_step_returns_use_the_buffer_discounts():
     model = tiny(n_steps=3, gamma=0.9)
     model.learn(100)
     assert type(model.replay_buffer).__name__ == "NStepReplayBuffer" and model._n_updates == 70
-    samples = model.replay_buffer.sample(64)
-    # gamma^3 unless the 3 steps cross an episode end (none do in the first 100 Pendulum steps)
-    assert th.allclose(samples.discounts, th.full_like(samples.discounts, 0.9**3))
+    discounts = model.replay_buffer.sample(256).discounts.flatten()
+    # gamma^3, or a lower power for the newest transitions whose 3 steps are not all collected yet
+    powers = th.log(discounts) / np.log(0.9)
+    assert th.allclose(powers, powers.round(), atol=1e-4) and set(powers.round().tolist()) <= {1.0, 2.0, 3.0}
+    assert (powers.round() == 3).float().mean() > 0.9
