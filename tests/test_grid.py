@@ -1,0 +1,74 @@
+"""The experiment grid: run folders, skipping, exact resume, and workers sharing one queue."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import optuna
+from stable_baselines3.common.save_util import load_from_zip_file
+
+ROOT = Path(__file__).resolve().parent.parent
+GRID = [sys.executable, str(ROOT / "zoo_scripts" / "grid.py"), "--variants", "dsac-t", "exp-adaptive", "--seeds", "0", "1",
+        "--envs", "Pendulum-v1", "-n", "400", "--eval-freq", "100", "--eval-episodes", "1", "--checkpoint-freq", "150",
+        "-params", "learning_starts:50", "policy_kwargs:dict(net_arch=[32])"]  # fmt: skip
+POINTS = [("dsac-t", 0), ("dsac-t", 1), ("exp-adaptive", 0), ("exp-adaptive", 1)]
+
+
+def grid(folder: Path, *extra: str) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.Popen([*GRID, "-f", str(folder), *extra], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def finish(process: subprocess.Popen) -> str:
+    output = process.communicate(timeout=600)[0]
+    assert process.returncode == 0, output[-3000:]
+    return output
+
+
+def run_folder(folder: Path, variant: str, seed: int) -> Path:
+    return folder / "Pendulum-v1" / variant / f"seed{seed}" / "dsac" / "Pendulum-v1_1"
+
+
+def test_grid_runs_each_point_once_skips_finished_ones_and_resumes_an_interrupted_one(tmp_path):
+    output = finish(grid(tmp_path, "--workers", "2"))
+    assert "4 grid points queued" in output and "4 of 4 grid points finished" in output
+    for variant, seed in POINTS:
+        run = run_folder(tmp_path, variant, seed)
+        assert (run / "Pendulum-v1.zip").is_file() and (run / "0.monitor.csv").is_file()
+        assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [100, 200, 300, 400]
+        assert list((tmp_path / "Pendulum-v1" / variant / f"seed{seed}" / "tb").rglob("events.out.tfevents.*"))
+    assert not (tmp_path / "Pendulum-v1" / "dsac-t" / "seed0" / "dsac" / "Pendulum-v1_2").exists()
+    data, _, _ = load_from_zip_file(run_folder(tmp_path, "exp-adaptive", 1) / "Pendulum-v1.zip")
+    assert data["alpha_controller"]["kind"] == "exponential_adaptive" and data["alpha_controller_state"]["epoch"] >= 0
+
+    # A second invocation has nothing to do
+    assert "0 grid points queued" in finish(grid(tmp_path, "--workers", "2"))
+
+    # Interrupted after its checkpoint at 300 steps: the final model is gone, the rerun resumes
+    run = run_folder(tmp_path, "exp-adaptive", 0)
+    (run / "Pendulum-v1.zip").unlink()
+    output = finish(grid(tmp_path, "--workers", "2"))
+    assert "1 grid points queued" in output
+    log = (run.parent.parent / "grid_point.log").read_text()
+    assert "Resuming Pendulum-v1 exp-adaptive seed 0 at 300 steps" in log
+    data, _, _ = load_from_zip_file(run / "Pendulum-v1.zip")
+    assert data["num_timesteps"] == 400
+    assert data["_n_updates"] == 350  # as without the interruption: 250 before the checkpoint, 100 after
+    assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [100, 200, 300, 400]
+
+
+def test_two_workers_on_one_store_run_each_point_exactly_once(tmp_path):
+    store = str(tmp_path / "queue.log")
+    shared = ["--storage", store, "--study-name", "shared"]
+    assert "4 grid points queued" in finish(grid(tmp_path, *shared, "--workers", "0"))
+    workers = [grid(tmp_path, *shared, "--join", "--workers", "1") for _ in range(2)]
+    for worker in workers:
+        finish(worker)
+    for variant, seed in POINTS:
+        log = (tmp_path / "Pendulum-v1" / variant / f"seed{seed}" / "grid_point.log").read_text()
+        assert log.count("Saving to") == 1, (variant, seed)
+    storage = optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(store))
+    complete = [t for t in optuna.load_study(storage=storage, study_name="shared").trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert sorted(t.params["point"] for t in complete) == sorted(f"Pendulum-v1|{v}|{s}" for v, s in POINTS)
