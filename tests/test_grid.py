@@ -58,6 +58,18 @@ def test_grid_runs_each_point_once_skips_finished_ones_and_resumes_an_interrupte
     assert data["_n_updates"] == 350  # as without the interruption: 250 before the checkpoint, 100 after
     assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [100, 200, 300, 400]
 
+    # Figures and the score table from these run folders
+    sys.path.insert(0, str(ROOT / "zoo_scripts"))
+    import plot_grid
+
+    plot_grid.main(["-f", str(tmp_path), "-o", str(tmp_path / "results"), "--smooth", "2"])
+    for name in ("returns_Pendulum-v1.png", "critic_loss_Pendulum-v1.png"):
+        assert (tmp_path / "results" / name).stat().st_size > 10_000
+    table = (tmp_path / "results" / "scores.md").read_text()
+    for variant in ("dsac-t", "exp-adaptive"):
+        finals = np.array([np.load(run_folder(tmp_path, variant, s) / "evaluations.npz")["results"][-1].mean() for s in (0, 1)])
+        assert f"| Pendulum-v1 | {variant} | 2 | {finals.mean():.1f} +/- {finals.std():.1f} |" in table
+
 
 def test_two_workers_on_one_store_run_each_point_exactly_once(tmp_path):
     store = str(tmp_path / "queue.log")
