@@ -65,6 +65,12 @@ def test_grid_runs_each_point_once_skips_finished_ones_and_resumes_an_interrupte
     plot_grid.main(["-f", str(tmp_path), "-o", str(tmp_path / "results"), "--smooth", "2"])
     for name in ("returns_Pendulum-v1.png", "critic_loss_Pendulum-v1.png"):
         assert (tmp_path / "results" / name).stat().st_size > 10_000
+    import plot_q_bias
+
+    plot_q_bias.main(["-f", str(tmp_path), "-o", str(tmp_path / "results"), "--episodes", "1"])
+    assert (tmp_path / "results" / "q_bias_Pendulum-v1.png").stat().st_size > 10_000
+    rows = [line for line in (tmp_path / "results" / "q_bias.md").read_text().splitlines() if line.startswith("| Pendulum-v1")]
+    assert len(rows) == 2 and all(np.isfinite(float(row.split("|")[4].split("+/-")[0])) for row in rows)
     table = (tmp_path / "results" / "scores.md").read_text()
     for variant in ("dsac-t", "exp-adaptive"):
         finals = np.array([np.load(run_folder(tmp_path, variant, s) / "evaluations.npz")["results"][-1].mean() for s in (0, 1)])
