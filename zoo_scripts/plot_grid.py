@@ -50,6 +50,19 @@ def score_table(found: dict[str, dict[str, list[Path]]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def save_figure(fig: plt.Figure, ax: plt.Axes, ylabel: str, title: str, output: Path, xlabel: str | None = "env steps") -> None:
+    """Label, lay out, write the PNG and free the figure."""
+    if xlabel:
+        ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(output, dpi=90)
+    plt.close(fig)
+
+
 def moving_average(values: np.ndarray, window: int) -> np.ndarray:
     window = max(1, min(window, len(values)))
     return np.convolve(values, np.ones(window) / window, mode="valid")
@@ -66,13 +79,7 @@ def plot_returns(env_id: str, variants: dict[str, list[Path]], smooth: int, outp
         steps = steps[len(steps) - len(mean) :]
         ax.plot(steps, mean, label=f"{variant} ({len(seed_runs)} seeds)")
         ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("evaluation return")
-    ax.set_title(f"{env_id}: mean +/- std over seeds, moving average {smooth}")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(output, dpi=90)
-    plt.close(fig)
+    save_figure(fig, ax, "evaluation return", f"{env_id}: mean +/- std over seeds, moving average {smooth}", output)
 
 
 def critic_losses(run: Path, max_steps: int) -> tuple[np.ndarray, np.ndarray]:
@@ -102,13 +109,7 @@ def plot_critic_loss(env_id: str, variants: dict[str, list[Path]], max_steps: in
             continue
         length = min(len(steps) for steps, _ in curves)
         ax.plot(curves[0][0][:length], np.mean([values[:length] for _, values in curves], axis=0), label=variant)
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("train/critic_loss (mean over seeds)")
-    ax.set_title(f"{env_id}: critic loss over the first {max_steps:g} steps")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(output, dpi=90)
-    plt.close(fig)
+    save_figure(fig, ax, "train/critic_loss (mean over seeds)", f"{env_id}: critic loss over the first {max_steps:g} steps", output)
 
 
 def main(argv: list[str] | None = None) -> None:

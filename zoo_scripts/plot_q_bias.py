@@ -23,7 +23,7 @@ import torch as th
 from stable_baselines3.common.logger import configure
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from plot_grid import runs  # noqa: E402
+from plot_grid import runs, save_figure  # noqa: E402
 
 
 def model_bias(run: Path, env_id: str, episodes: int, seed: int) -> float:
@@ -66,12 +66,9 @@ def main(argv: list[str] | None = None) -> None:
             fig, ax = plt.subplots(figsize=(7, 3.5))
             ax.bar(names, means, yerr=stds, capsize=4, color="tab:purple", alpha=0.7)
             ax.axhline(0.0, color="black", linewidth=0.8)
-            ax.set_ylabel("Q - G (critic units)")
-            ax.set_title(f"{env_id}: overestimation of the final policies (mean +/- std over seeds)")
             ax.tick_params(axis="x", labelsize=8)
-            fig.tight_layout()
-            fig.savefig(output / f"q_bias_{env_id}.png", dpi=90)
-            plt.close(fig)
+            title = f"{env_id}: overestimation of the final policies (mean +/- std over seeds)"
+            save_figure(fig, ax, "Q - G (critic units)", title, output / f"q_bias_{env_id}.png", xlabel=None)
     (output / "q_bias.md").write_text("\n".join(lines) + "\n")
     print((output / "q_bias.md").read_text())
 
