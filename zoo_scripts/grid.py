@@ -55,9 +55,9 @@ def point_dir(folder: str, env_id: str, variant: str, seed: int) -> Path:
     return Path(folder) / env_id / variant / f"seed{seed}"
 
 
-def run_dir(folder: str, env_id: str, variant: str, seed: int) -> Path:
+def run_dir(folder: str, env_id: str, variant: str, seed: int, algo: str | None = None) -> Path:
     """The rl-zoo3 run folder of a grid point (always ``<env>_1``: one run per point folder)."""
-    return point_dir(folder, env_id, variant, seed) / VARIANTS[variant]["algo"] / f"{env_id}_1"
+    return point_dir(folder, env_id, variant, seed) / (algo or VARIANTS[variant]["algo"]) / f"{env_id}_1"
 
 
 def is_finished(folder: str, env_id: str, variant: str, seed: int) -> bool:

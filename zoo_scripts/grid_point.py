@@ -12,6 +12,7 @@ tensorboard run.
 """
 
 import argparse
+import json
 import os
 import sys
 from pathlib import Path
@@ -53,7 +54,10 @@ class ExactCheckpoint(BaseCallback):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", required=True)
-    parser.add_argument("--variant", required=True, choices=list(VARIANTS))
+    parser.add_argument("--variant", required=True, help="a grid.py variant, or any label when --algo is given")
+    parser.add_argument("--algo", default=None, help="rl-zoo3 algorithm of a row that is not a grid.py variant")
+    parser.add_argument("--hyperparams-json", default="{}", help="hyperparameter overrides as a JSON object")
+    parser.add_argument("-conf", "--conf-file", default=None, help="hyperparameter YAML (default: the algorithm's own)")
     parser.add_argument("--seed", type=int, required=True)
     parser.add_argument("-n", "--n-timesteps", type=int, required=True)
     parser.add_argument("-f", "--folder", required=True)
@@ -70,12 +74,14 @@ def main() -> None:
     from sb3_dsac.zoo import register_rl_zoo3
 
     register_rl_zoo3()
-    spec = VARIANTS[args.variant]
+    if args.algo is None and args.variant not in VARIANTS:
+        parser.error(f"--variant must be one of {list(VARIANTS)} unless --algo is given, got {args.variant!r}")
+    spec = dict(algo=args.algo, params={}) if args.algo else VARIANTS[args.variant]
     namespace = argparse.Namespace(params={})
     if args.params:
         StoreDict(option_strings=[], dest="params")(argparse.ArgumentParser(), namespace, args.params)
-    overrides = {**spec["params"], **namespace.params}
-    save_path = run_dir(args.folder, args.env, args.variant, args.seed)
+    overrides = {**spec["params"], **json.loads(args.hyperparams_json), **namespace.params}
+    save_path = run_dir(args.folder, args.env, args.variant, args.seed, algo=spec["algo"])
     checkpoint = save_path / "checkpoint"
     resuming = (checkpoint / "model.zip").is_file()
     if resuming:
@@ -93,6 +99,7 @@ def main() -> None:
         n_eval_episodes=args.eval_episodes,
         hyperparams=overrides,
         seed=args.seed,
+        config=args.conf_file,
         verbose=1,
     )
     # One run per point folder: always <env>_1, also when resuming

@@ -1,0 +1,320 @@
+"""
+Learning benchmark: DSAC next to SB3 SAC and sb3-contrib TQC at equal env steps, each with its
+rl-zoo3 preset, scored with rliable (interquartile mean, 95 % stratified-bootstrap CIs).
+
+    python benchmarks/learning.py run --protocols ablation-pendulum --workers 2 -f logs/learning
+    python benchmarks/learning.py report --protocols ablation-pendulum -f logs/learning -o docs/results
+
+A protocol is one env, a budget, a seed list, an evaluation cadence and its rows (an rl-zoo3
+algorithm plus hyperparameter overrides on top of its preset). Every (row, seed) is one run of
+``zoo_scripts/grid_point.py`` in ``<folder>/<protocol>/<env>/<row>/seed<seed>/<algo>/<env>_1/``
+(an ordinary rl-zoo3 run folder: ``evaluations.npz``, monitor CSV, tensorboard, config). ``run``
+skips finished runs and resumes interrupted ones from their last checkpoint, so the same command
+continues a grid after a reboot; runs start seed by seed, so a partial grid is balanced across rows.
+Evaluation is rl-zoo3's: deterministic actions on a separate env, every ``eval_freq`` env steps.
+
+DSAC rows read ``hyperparams/dsac.yml``; SAC and TQC rows read rl-zoo3's own presets, through
+``benchmarks/hyperparams/`` for the envs rl-zoo3 has no entry for (see the files).
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+GRID_POINT = ROOT / "zoo_scripts" / "grid_point.py"
+#: Presets of SAC and TQC for envs that rl-zoo3's own files lack (rl-zoo3's "mujoco-defaults").
+EXTRA_CONFIGS = Path(__file__).resolve().parent / "hyperparams"
+
+
+@dataclass(frozen=True)
+class Row:
+    """One line of a protocol: an rl-zoo3 algorithm and overrides on top of its preset."""
+
+    algo: str
+    params: dict[str, Any] = field(default_factory=dict)
+    #: What the row changes, for the report
+    note: str = ""
+
+
+@dataclass(frozen=True)
+class Protocol:
+    env: str
+    n_timesteps: int
+    seeds: tuple[int, ...]
+    eval_freq: int
+    eval_episodes: int
+    rows: dict[str, Row]
+    #: Budgets (env steps) of the report's tables
+    budgets: tuple[int, ...]
+    checkpoint_freq: int = 25_000
+
+
+SAC = Row("sac", note="SB3 SAC, rl-zoo3 preset")
+#: DSAC's Pendulum preset as it was before the learning-speed fix, every suspect pinned
+BEFORE: dict[str, Any] = dict(
+    learning_rate=1e-3,
+    ent_coef="auto",
+    ent_coef_learning_rate=3e-4,
+    policy_delay=2,
+    learning_starts=100,
+    policy_kwargs="dict(net_arch=[256, 256, 256], activation_fn=nn.GELU)",
+)
+TQC = Row("tqc", note="sb3-contrib TQC, rl-zoo3 preset")
+
+PROTOCOLS: dict[str, Protocol] = {
+    # Issue: "each factor switched alone", against the DSAC settings before the fix
+    "ablation-pendulum": Protocol(
+        env="Pendulum-v1",
+        n_timesteps=10_000,
+        seeds=tuple(range(10)),
+        eval_freq=1000,
+        eval_episodes=5,
+        budgets=(2000, 4000, 6000, 8000, 10_000),
+        rows={
+            "dsac-before": Row("dsac", BEFORE, "DSAC as it was (alpha lr 3e-4, delay 2, alpha from 1, 3 x 256 GELU, warm-up 100)"),
+            "alpha-lr": Row("dsac", {**BEFORE, "ent_coef_learning_rate": 1e-3}, "alpha lr 3e-4 -> 1e-3 (= lr)"),
+            "no-delay": Row("dsac", {**BEFORE, "policy_delay": 1}, "policy_delay 2 -> 1 (actor, alpha and target every step)"),
+            "alpha-init-0.1": Row("dsac", {**BEFORE, "ent_coef": "auto_0.1"}, "alpha starts at 0.1 instead of 1"),
+            "relu-2x256": Row("dsac", {**BEFORE, "policy_kwargs": "dict(net_arch=[256, 256], activation_fn=nn.ReLU)"}, "nets 3 x 256 GELU -> 2 x 256 ReLU"),
+            "lr-1e-4": Row("dsac", {**BEFORE, "learning_rate": 1e-4}, "lr 1e-3 -> 1e-4 (the plain-API default)"),
+            "warmup-1000": Row("dsac", {**BEFORE, "learning_starts": 1000}, "warm-up 100 -> 1000 steps"),
+            "sac": SAC,
+            "tqc": TQC,
+            "dsac": Row("dsac", note="DSAC, rl-zoo3 preset after the fix"),
+        },
+    ),
+    "pendulum": Protocol(
+        env="Pendulum-v1",
+        n_timesteps=10_000,
+        seeds=tuple(range(10)),
+        eval_freq=1000,
+        eval_episodes=10,
+        budgets=(2000, 4000, 6000, 10_000),
+        rows={
+            "dsac": Row("dsac", note="DSAC (Gaussian critic), rl-zoo3 preset"),
+            "dsac-quantile": Row("dsac", dict(critic_type="quantile"), "DSAC (quantile critic)"),
+            "sac": SAC,
+            "tqc": TQC,
+            "dsac-exp-adaptive": Row(
+                "dsac",
+                dict(alpha_controller=dict(kind="exponential_adaptive", variance_source="reward", variance_scale="relative")),
+                "DSAC with the exponential variance-adaptive controller",
+            ),
+        },
+    ),
+    "idp": Protocol(
+        env="InvertedDoublePendulum-v4",
+        n_timesteps=50_000,
+        seeds=tuple(range(5)),
+        eval_freq=5000,
+        eval_episodes=10,
+        budgets=(20_000, 30_000, 50_000),
+        rows={"dsac": Row("dsac", note="DSAC, rl-zoo3 preset"), "sac": SAC, "tqc": TQC},
+    ),
+    "hopper": Protocol(
+        env="Hopper-v4",
+        n_timesteps=100_000,
+        seeds=tuple(range(5)),
+        eval_freq=5000,
+        eval_episodes=10,
+        budgets=(50_000, 75_000, 100_000),
+        rows={"dsac": Row("dsac", note="DSAC, rl-zoo3 preset"), "sac": SAC, "tqc": TQC},
+    ),
+}
+
+
+def run_folder(folder: Path, protocol: str, row: str, seed: int) -> Path:
+    spec = PROTOCOLS[protocol]
+    return folder / protocol / spec.env / row / f"seed{seed}" / spec.rows[row].algo / f"{spec.env}_1"
+
+
+def is_finished(folder: Path, protocol: str, row: str, seed: int) -> bool:
+    return (run_folder(folder, protocol, row, seed) / f"{PROTOCOLS[protocol].env}.zip").is_file()
+
+
+def config_file(algo: str, env_id: str) -> str | None:
+    """Our YAML for an env rl-zoo3's own preset file lacks, else None (the algorithm's own file)."""
+    extra = EXTRA_CONFIGS / f"{algo}.yml"
+    if algo != "dsac" and extra.is_file() and f"\n{env_id}:" in "\n" + extra.read_text():
+        return str(extra)
+    return None
+
+
+def point_command(folder: Path, protocol: str, row: str, seed: int) -> list[str]:
+    spec = PROTOCOLS[protocol]
+    line = spec.rows[row]
+    command = [
+        sys.executable, str(GRID_POINT), "--env", spec.env, "--variant", row, "--algo", line.algo, "--seed", str(seed),
+        "-n", str(spec.n_timesteps), "-f", str(folder / protocol), "--eval-freq", str(spec.eval_freq),
+        "--eval-episodes", str(spec.eval_episodes), "--checkpoint-freq", str(spec.checkpoint_freq),
+        "--hyperparams-json", json.dumps(line.params),
+    ]  # fmt: skip
+    conf = config_file(line.algo, spec.env)
+    return command + (["-conf", conf] if conf else [])
+
+
+def run_point(folder: Path, protocol: str, row: str, seed: int) -> str:
+    if is_finished(folder, protocol, row, seed):
+        return "done"
+    log = run_folder(folder, protocol, row, seed).parents[1] / "point.log"
+    log.parent.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
+    with open(log, "a") as output:
+        result = subprocess.run(point_command(folder, protocol, row, seed), stdout=output, stderr=subprocess.STDOUT, env=env)
+    status = "finished" if result.returncode == 0 else f"failed ({result.returncode}, see {log})"
+    print(f"{protocol} {row} seed {seed}: {status}", flush=True)
+    return status
+
+
+def points(protocols: list[str], rows: list[str] | None, seeds: list[int] | None) -> list[tuple[str, str, int]]:
+    """Every (protocol, row, seed) asked for, seed-major so that a partial grid is balanced."""
+    todo = []
+    for protocol in protocols:
+        spec = PROTOCOLS[protocol]
+        for seed in seeds if seeds is not None else spec.seeds:
+            todo += [(protocol, row, seed) for row in spec.rows if rows is None or row in rows]
+    return todo
+
+
+def final_returns(run: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Evaluation steps and the mean return of each evaluation of one run."""
+    data = np.load(run / "evaluations.npz")
+    return data["timesteps"], data["results"].mean(axis=1)
+
+
+def scores_at(folder: Path, protocol: str, row: str, budget: int) -> np.ndarray:
+    """Each finished seed's evaluation return at ``budget`` env steps."""
+    values = []
+    for seed in PROTOCOLS[protocol].seeds:
+        run = run_folder(folder, protocol, row, seed)
+        if not (run / "evaluations.npz").is_file():
+            continue
+        steps, returns = final_returns(run)
+        if budget in steps:
+            values.append(float(returns[list(steps).index(budget)]))
+    return np.array(values)
+
+
+def iqm_with_ci(scores: np.ndarray, reps: int = 5000, seed: int = 0) -> tuple[float, float, float]:
+    """rliable's IQM and its 95 % stratified-bootstrap confidence interval over the runs of one task."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    estimate, interval = rly.get_interval_estimates(
+        {"row": scores.reshape(-1, 1)}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps, rng=np.random.default_rng(seed)
+    )
+    return float(estimate["row"][0]), float(interval["row"][0, 0]), float(interval["row"][1, 0])
+
+
+def report(folder: Path, protocol: str, output: Path) -> str:
+    """Markdown tables (IQM [95 % CI], median, min, seeds) and the sample-efficiency figure of one protocol."""
+    spec = PROTOCOLS[protocol]
+    lines = [f"### {protocol}: {spec.env}, {spec.n_timesteps:,} steps, seeds {list(spec.seeds)}", ""]
+    header = "| row | what it changes | " + " | ".join(f"{b:,} steps" for b in spec.budgets) + " | seeds done |"
+    lines += [header, "|" + "---|" * (len(spec.budgets) + 3)]
+    for row, line in spec.rows.items():
+        cells, done = [], 0
+        for budget in spec.budgets:
+            scores = scores_at(folder, protocol, row, budget)
+            done = max(done, len(scores))
+            if len(scores) == 0:
+                cells.append("-")
+                continue
+            iqm, low, high = iqm_with_ci(scores)
+            cells.append(f"{iqm:.0f} [{low:.0f}, {high:.0f}]")
+        if done:
+            lines.append(f"| {row} | {line.note} | " + " | ".join(cells) + f" | {done} |")
+    lines += ["", "Each cell: IQM of the seeds' deterministic evaluation return [95 % stratified-bootstrap CI] (rliable).", ""]
+    lines += [median_table(folder, protocol), ""]
+    plot_curves(folder, protocol, output / f"learning_{protocol}.png")
+    lines.append(f"![{protocol}](learning_{protocol}.png)")
+    return "\n".join(lines) + "\n"
+
+
+def median_table(folder: Path, protocol: str) -> str:
+    spec = PROTOCOLS[protocol]
+    budget = spec.budgets[-1]
+    lines = [f"| row | median at {budget:,} | worst seed | seeds below -400 |" if spec.env == "Pendulum-v1" else
+             f"| row | median at {budget:,} | worst seed |", "|---|---|---|" + ("---|" if spec.env == "Pendulum-v1" else "")]  # fmt: skip
+    for row in spec.rows:
+        scores = scores_at(folder, protocol, row, budget)
+        if len(scores):
+            cells = f"| {row} | {np.median(scores):.1f} | {scores.min():.1f} |"
+            lines.append(cells + (f" {int((scores < -400).sum())} of {len(scores)} |" if spec.env == "Pendulum-v1" else ""))
+    return "\n".join(lines)
+
+
+def plot_curves(folder: Path, protocol: str, path: Path) -> None:
+    """IQM of the evaluation return over seeds at every evaluation, with its 95 % CI band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    spec = PROTOCOLS[protocol]
+    budgets = list(range(spec.eval_freq, spec.n_timesteps + 1, spec.eval_freq))
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for row in spec.rows:
+        xs, iqms, lows, highs = [], [], [], []
+        for budget in budgets:
+            scores = scores_at(folder, protocol, row, budget)
+            if len(scores) >= 2:
+                iqm, low, high = iqm_with_ci(scores, reps=1000)
+                xs.append(budget), iqms.append(iqm), lows.append(low), highs.append(high)
+        if xs:
+            n = len(scores_at(folder, protocol, row, xs[-1]))
+            style = "--" if spec.rows[row].algo != "dsac" else "-"
+            (handle,) = ax.plot(xs, iqms, style, label=f"{row} ({n} seeds)")
+            ax.fill_between(xs, lows, highs, alpha=0.15, color=handle.get_color())
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("evaluation return (IQM over seeds)")
+    ax.set_title(f"{spec.env}: IQM and 95 % bootstrap CI")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("command", choices=("run", "report", "list"))
+    parser.add_argument("--protocols", nargs="+", default=["pendulum", "idp", "hopper"], choices=list(PROTOCOLS))
+    parser.add_argument("--rows", nargs="+", default=None, help="only these rows")
+    parser.add_argument("--seeds", nargs="+", type=int, default=None, help="only these seeds")
+    parser.add_argument("-f", "--folder", default="logs/learning")
+    parser.add_argument("-o", "--output", default="docs/results")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    args = parser.parse_args(argv)
+    folder = Path(args.folder)
+    todo = points(args.protocols, args.rows, args.seeds)
+    if args.command == "list":
+        for point in todo:
+            print(*point, "finished" if is_finished(folder, *point) else "to do")
+    elif args.command == "run":
+        left = [p for p in todo if not is_finished(folder, *p)]
+        print(f"{len(todo) - len(left)} of {len(todo)} runs finished; {len(left)} to go on {args.workers} workers", flush=True)
+        with ThreadPoolExecutor(args.workers) as pool:
+            statuses = list(pool.map(lambda point: run_point(folder, *point), left))
+        failed = [p for p, s in zip(left, statuses, strict=True) if s.startswith("failed")]
+        print(f"{len(left) - len(failed)} of {len(left)} runs finished" + (f"; failed: {failed}" if failed else ""))
+        if failed:
+            raise SystemExit(1)
+    else:
+        output = Path(args.output)
+        output.mkdir(parents=True, exist_ok=True)
+        for protocol in args.protocols:
+            print(report(folder, protocol, output))
+
+
+if __name__ == "__main__":
+    main()
