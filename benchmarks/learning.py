@@ -7,7 +7,7 @@ rl-zoo3 preset, scored with rliable (interquartile mean, 95 % stratified-bootstr
 
 A protocol is one env, a budget, a seed list, an evaluation cadence and its rows (an rl-zoo3
 algorithm plus hyperparameter overrides on top of its preset). Every (row, seed) is one run of
-``zoo_scripts/grid_point.py`` in ``<folder>/<protocol>/<env>/<row>/seed<seed>/<algo>/<env>_1/``
+``python -m zoo_scripts.grid_point`` in ``<folder>/<protocol>/<env>/<row>/seed<seed>/<algo>/<env>_1/``
 (an ordinary rl-zoo3 run folder: ``evaluations.npz``, monitor CSV, tensorboard, config). ``run``
 skips finished runs and resumes interrupted ones from their last checkpoint, so the same command
 continues a grid after a reboot; runs start seed by seed, so a partial grid is balanced across rows.
@@ -22,6 +22,7 @@ import json
 import os
 import subprocess
 import sys
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,7 +31,6 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-GRID_POINT = ROOT / "zoo_scripts" / "grid_point.py"
 #: Presets of SAC and TQC for envs that rl-zoo3's own files lack (rl-zoo3's "mujoco-defaults").
 EXTRA_CONFIGS = Path(__file__).resolve().parent / "hyperparams"
 
@@ -80,11 +80,17 @@ PROTOCOLS: dict[str, Protocol] = {
         eval_episodes=5,
         budgets=(2000, 4000, 6000, 8000, 10_000),
         rows={
-            "dsac-before": Row("dsac", BEFORE, "DSAC as it was (alpha lr 3e-4, delay 2, alpha from 1, 3 x 256 GELU, warm-up 100)"),
+            "dsac-before": Row(
+                "dsac", BEFORE, "DSAC as it was (alpha lr 3e-4, delay 2, alpha from 1, 3 x 256 GELU, warm-up 100)"
+            ),
             "alpha-lr": Row("dsac", {**BEFORE, "ent_coef_learning_rate": 1e-3}, "alpha lr 3e-4 -> 1e-3 (= lr)"),
             "no-delay": Row("dsac", {**BEFORE, "policy_delay": 1}, "policy_delay 2 -> 1 (actor, alpha and target every step)"),
             "alpha-init-0.1": Row("dsac", {**BEFORE, "ent_coef": "auto_0.1"}, "alpha starts at 0.1 instead of 1"),
-            "relu-2x256": Row("dsac", {**BEFORE, "policy_kwargs": "dict(net_arch=[256, 256], activation_fn=nn.ReLU)"}, "nets 3 x 256 GELU -> 2 x 256 ReLU"),
+            "relu-2x256": Row(
+                "dsac",
+                {**BEFORE, "policy_kwargs": "dict(net_arch=[256, 256], activation_fn=nn.ReLU)"},
+                "nets 3 x 256 GELU -> 2 x 256 ReLU",
+            ),
             "lr-1e-4": Row("dsac", {**BEFORE, "learning_rate": 1e-4}, "lr 1e-3 -> 1e-4 (the plain-API default)"),
             "warmup-1000": Row("dsac", {**BEFORE, "learning_starts": 1000}, "warm-up 100 -> 1000 steps"),
             "sac": SAC,
@@ -153,7 +159,8 @@ def point_command(folder: Path, protocol: str, row: str, seed: int) -> list[str]
     spec = PROTOCOLS[protocol]
     line = spec.rows[row]
     command = [
-        sys.executable, str(GRID_POINT), "--env", spec.env, "--variant", row, "--algo", line.algo, "--seed", str(seed),
+        sys.executable, "-m", "zoo_scripts.grid_point", "--env", spec.env, "--variant", row, "--algo", line.algo,
+        "--seed", str(seed),
         "-n", str(spec.n_timesteps), "-f", str(folder / protocol), "--eval-freq", str(spec.eval_freq),
         "--eval-episodes", str(spec.eval_episodes), "--checkpoint-freq", str(spec.checkpoint_freq),
         "--hyperparams-json", json.dumps(line.params),
@@ -196,8 +203,8 @@ def scores_at(folder: Path, protocol: str, row: str, budget: int) -> np.ndarray:
     values = []
     for seed in PROTOCOLS[protocol].seeds:
         run = run_folder(folder, protocol, row, seed)
-        if not (run / "evaluations.npz").is_file():
-            continue
+        if not is_finished(folder, protocol, row, seed):
+            continue  # running or not started: only whole runs count
         steps, returns = final_returns(run)
         if budget in steps:
             values.append(float(returns[list(steps).index(budget)]))
@@ -209,9 +216,12 @@ def iqm_with_ci(scores: np.ndarray, reps: int = 5000, seed: int = 0) -> tuple[fl
     from rliable import library as rly
     from rliable import metrics
 
-    estimate, interval = rly.get_interval_estimates(
-        {"row": scores.reshape(-1, 1)}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps, rng=np.random.default_rng(seed)
-    )
+    with warnings.catch_warnings():  # arch's notice that random_state is deprecated, passed on by rliable 1.2
+        warnings.simplefilter("ignore", FutureWarning)
+        estimate, interval = rly.get_interval_estimates(
+            {"row": scores.reshape(-1, 1)}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
+            random_state=np.random.RandomState(seed),
+        )  # fmt: skip
     return float(estimate["row"][0]), float(interval["row"][0, 0]), float(interval["row"][1, 0])
 
 
@@ -243,13 +253,14 @@ def report(folder: Path, protocol: str, output: Path) -> str:
 def median_table(folder: Path, protocol: str) -> str:
     spec = PROTOCOLS[protocol]
     budget = spec.budgets[-1]
-    lines = [f"| row | median at {budget:,} | worst seed | seeds below -400 |" if spec.env == "Pendulum-v1" else
-             f"| row | median at {budget:,} | worst seed |", "|---|---|---|" + ("---|" if spec.env == "Pendulum-v1" else "")]  # fmt: skip
+    pendulum = spec.env == "Pendulum-v1"  # the bar: no seed below -400
+    lines = [f"| row | median at {budget:,} | worst seed |" + (" seeds below -400 |" if pendulum else ""), "|---|---|---|"]
+    lines[1] += "---|" if pendulum else ""
     for row in spec.rows:
         scores = scores_at(folder, protocol, row, budget)
         if len(scores):
             cells = f"| {row} | {np.median(scores):.1f} | {scores.min():.1f} |"
-            lines.append(cells + (f" {int((scores < -400).sum())} of {len(scores)} |" if spec.env == "Pendulum-v1" else ""))
+            lines.append(cells + (f" {int((scores < -400).sum())} of {len(scores)} |" if pendulum else ""))
     return "\n".join(lines)
 
 

@@ -42,7 +42,9 @@ def make_model(algo: str, env_id: str, net: str, learning_starts: int, seed: int
     if algo == "dsac":
         return DSAC("MlpPolicy", env_id, policy_kwargs=policy_kwargs, **common)
     if algo == "dsac-quantile":
-        return DSAC("MlpPolicy", env_id, critic_type="quantile", n_quantiles=N_QUANTILES, policy_kwargs=policy_kwargs, **common)
+        return DSAC(
+            "MlpPolicy", env_id, critic_type="quantile", n_quantiles=N_QUANTILES, policy_kwargs=policy_kwargs, **common
+        )
     if algo == "sac":
         return SAC("MlpPolicy", env_id, policy_kwargs=policy_kwargs, **common)
     if algo == "tqc":

@@ -30,7 +30,9 @@ def main() -> None:
     model.learn(args.timesteps, progress_bar=True)
     if args.save:
         model.save(args.save)
-    mean_return, std_return = evaluate_policy(model, Monitor(gym.make(args.env)), n_eval_episodes=args.eval_episodes, deterministic=True)
+    mean_return, std_return = evaluate_policy(
+        model, Monitor(gym.make(args.env)), n_eval_episodes=args.eval_episodes, deterministic=True
+    )
     print(f"{args.env}: evaluation return {mean_return:.1f} +/- {std_return:.1f} over {args.eval_episodes} episodes")
 
 

@@ -1,19 +1,33 @@
 """
-rl-zoo3's ``train`` with DSAC registered: ``python -m sb3_dsac.train --algo dsac --env Pendulum-v1``.
+rl-zoo3's commands with DSAC registered, for installs without the start-up hook (an editable
+install or a checkout on ``PYTHONPATH``)::
 
-Every rl-zoo3 ``train`` argument works. Use it where the start-up hook is not installed (an
-editable install or a checkout on ``PYTHONPATH``); after ``pip install sb3-dsac[zoo]`` the bare
-``python -m rl_zoo3.train --algo dsac`` works as well.
+    python -m sb3_dsac.train --algo dsac --env Pendulum-v1        # rl_zoo3.train
+    python -m sb3_dsac.enjoy --algo dsac --env Pendulum-v1 -f logs  # rl_zoo3.enjoy
+    python -m sb3_dsac.record_video --algo dsac --env Pendulum-v1 -f logs -n 200
+
+Every argument of the rl-zoo3 command works. After ``pip install sb3-dsac[zoo]`` the bare
+``python -m rl_zoo3.train --algo dsac`` (and ``enjoy``, ``record_video``) work as well.
 """
+
+import runpy
 
 from sb3_dsac.zoo import register_rl_zoo3
 
+#: The rl-zoo3 commands that have a wrapper
+COMMANDS = ("train", "enjoy", "record_video")
+
+
+def run(command: str) -> None:
+    """Register DSAC with rl-zoo3, then run ``python -m rl_zoo3.<command>`` on ``sys.argv``."""
+    if command not in COMMANDS:
+        raise ValueError(f"command must be one of {COMMANDS}, got {command!r}")
+    register_rl_zoo3()
+    runpy.run_module(f"rl_zoo3.{command}", run_name="__main__", alter_sys=True)
+
 
 def main() -> None:
-    register_rl_zoo3()
-    from rl_zoo3.train import train
-
-    train()
+    run("train")
 
 
 if __name__ == "__main__":

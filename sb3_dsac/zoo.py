@@ -9,15 +9,23 @@ rl-zoo3 integration: ``--algo dsac``, its default hyperparameter file, an Optuna
 - from the wrapper ``python -m sb3_dsac.train ...`` (rl-zoo3's documented pattern for sbx), which
   works where the hook is not installed (editable installs, ``PYTHONPATH`` checkouts).
 
-It adds ``"dsac"`` to ``rl_zoo3.utils.ALGOS``, ``HYPERPARAMS_SAMPLER`` and
+It adds ``"dsac"`` to ``rl_zoo3.utils.ALGOS`` (as :class:`ZooDSAC`), ``HYPERPARAMS_SAMPLER`` and
 ``HYPERPARAMS_CONVERTER``, and makes ``ExperimentManager`` read this package's
 ``hyperparams/dsac.yml`` when ``--algo dsac`` runs without ``-conf`` (rl-zoo3 looks only in its
-own folder). Other algorithms are untouched.
+own folder). All of it or nothing: a failure on another rl-zoo3 version leaves rl-zoo3 as it was
+and warns once. Other algorithms are untouched.
 """
 
 import functools
+import warnings
 from pathlib import Path
 from typing import Any
+
+from stable_baselines3.common.callbacks import CallbackList
+from stable_baselines3.common.type_aliases import MaybeCallback
+
+from sb3_dsac.callbacks import BASE_PARAMS, CONTROLLERS, AlphaController
+from sb3_dsac.dsac.dsac import DSAC
 
 #: The Optuna-sampled controllers: the two variance-adaptive rules that use beta and the band.
 SAMPLED_CONTROLLERS = ("linear_adaptive", "exponential_adaptive")
@@ -51,7 +59,9 @@ def sample_dsac_params(trial: Any, n_actions: int, n_envs: int, additional_args:
     beta = trial.suggest_float("beta", 1e-3, 10.0, log=True)
     v_low = trial.suggest_float("v_low", 1e-3, 1.0, log=True)
     v_high = trial.suggest_float("v_high", 1.1 * v_low, 20.0, log=True)
-    hyperparams["alpha_controller"] = controller_from_params(dict(controller=controller, beta=beta, v_low=v_low, v_high=v_high))
+    hyperparams["alpha_controller"] = controller_from_params(
+        dict(controller=controller, beta=beta, v_low=v_low, v_high=v_high)
+    )
     return hyperparams
 
 
@@ -66,18 +76,96 @@ def convert_dsac_params(params: dict[str, Any]) -> dict[str, Any]:
     return hyperparams
 
 
+class ZooDSAC(DSAC):
+    """
+    DSAC as rl-zoo3 builds it: a controller from the YAML ``callback:`` entry and one from
+    ``alpha_controller`` (an Optuna trial's sample) become one controller.
+
+    rl-zoo3 rebuilds YAML callbacks with fixed arguments for every trial, while the sampler's
+    controller reaches the model as ``alpha_controller``. That controller is the run's; the YAML
+    controller's settings that ``alpha_controller`` does not give (signal, scale, window, epoch,
+    initial alpha, clamps; and its rule's own arguments when the kind is the same) carry over, so a
+    sampled ``beta`` and band tune the YAML's controller. The YAML controller is dropped, with a warning.
+    """
+
+    def learn(self, total_timesteps: int, callback: MaybeCallback = None, *args: Any, **kwargs: Any) -> "ZooDSAC":
+        self._inherited_controller_config: dict[str, Any] = {}
+        if self.alpha_controller is not None:
+            replaced: list[AlphaController] = []
+            callback = _without_controllers(callback, replaced)
+            if replaced:
+                warnings.warn(
+                    f"alpha_controller={self.alpha_controller!r} replaces the {type(replaced[0]).__name__} callback "
+                    "passed to learn()",
+                    stacklevel=2,
+                )
+                same_kind = CONTROLLERS[self.alpha_controller["kind"]] is type(replaced[0])
+                self._inherited_controller_config = {
+                    k: v for k, v in replaced[0].config.items() if k in BASE_PARAMS or same_kind
+                }
+        return super().learn(total_timesteps, callback, *args, **kwargs)
+
+    def _make_alpha_controller(self) -> AlphaController | None:
+        if self.alpha_controller is None:
+            return None
+        from sb3_dsac.callbacks import make_alpha_controller
+
+        inherited = getattr(self, "_inherited_controller_config", {})
+        return make_alpha_controller({**inherited, **self.alpha_controller})
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_inherited_controller_config"]
+
+
+def _without_controllers(callback: Any, removed: list[AlphaController]) -> Any:
+    """``callback`` without its AlphaController parts (None if nothing is left); those go to ``removed``."""
+    if isinstance(callback, AlphaController):
+        removed.append(callback)
+        return None
+    if isinstance(callback, list | CallbackList):
+        callbacks = callback.callbacks if isinstance(callback, CallbackList) else callback
+        kept = [cb for cb in (_without_controllers(cb, removed) for cb in callbacks) if cb is not None]
+        if len(kept) == len(callbacks) and all(a is b for a, b in zip(kept, callbacks, strict=True)):
+            return callback
+        return (CallbackList(kept) if isinstance(callback, CallbackList) else kept) if kept else None
+    return callback
+
+
 def register_rl_zoo3() -> None:
-    """Make ``dsac`` an rl-zoo3 algorithm (idempotent)."""
+    """
+    Make ``dsac`` an rl-zoo3 algorithm (idempotent), all at once: every piece is checked before any
+    is installed, so a failure leaves rl-zoo3 untouched (it raises; the start-up hook turns it into one warning).
+    """
     from rl_zoo3 import exp_manager, hyperparams_opt, utils
 
-    from sb3_dsac import DSAC
+    registries = (utils.ALGOS, hyperparams_opt.HYPERPARAMS_SAMPLER, hyperparams_opt.HYPERPARAMS_CONVERTER)
+    if not all(isinstance(registry, dict) for registry in registries):
+        raise TypeError("this rl-zoo3 has no ALGOS / HYPERPARAMS_SAMPLER / HYPERPARAMS_CONVERTER dicts")
+    manager = exp_manager.ExperimentManager
+    init = manager.__init__
+    if not getattr(init, "_sb3_dsac_default_config", False):
+        import inspect
 
-    utils.ALGOS["dsac"] = DSAC
+        parameters = list(inspect.signature(init).parameters)
+        if parameters[:3] != ["self", "args", "algo"] or "config" not in parameters:
+            raise TypeError(
+                f"ExperimentManager.__init__{inspect.signature(init)} has no (args, algo, ..., config=...) signature"
+            )
+        init = _with_default_config(init)
+    if not default_config_path().is_file():
+        raise FileNotFoundError(f"DSAC's hyperparameter file is missing: {default_config_path()}")
+    # Nothing can fail from here on
+    utils.ALGOS["dsac"] = ZooDSAC
     hyperparams_opt.HYPERPARAMS_SAMPLER["dsac"] = sample_dsac_params
     hyperparams_opt.HYPERPARAMS_CONVERTER["dsac"] = convert_dsac_params
-    manager = exp_manager.ExperimentManager
-    if not getattr(manager.__init__, "_sb3_dsac_default_config", False):
-        manager.__init__ = _with_default_config(manager.__init__)
+    manager.__init__ = init
+
+
+class _TrialZero(int):
+    """Trial number 0 that is true in a boolean test (rl-zoo3 reads ``--trial-id`` with ``if self.trial_id:``)."""
+
+    def __bool__(self) -> bool:
+        return True
 
 
 def _with_default_config(init: Any) -> Any:
@@ -86,6 +174,9 @@ def _with_default_config(init: Any) -> Any:
         if algo == "dsac" and kwargs.get("config") is None:
             kwargs["config"] = str(default_config_path())
         init(self, args, algo, *rest, **kwargs)
+        if algo == "dsac" and type(getattr(self, "trial_id", None)) is int and self.trial_id == 0:
+            # rl-zoo3 tests ``if self.trial_id:``, which skips trial 0: a 0 that tests true replays it
+            self.trial_id = _TrialZero(0)
 
     __init__._sb3_dsac_default_config = True  # type: ignore[attr-defined]
     return __init__

@@ -45,14 +45,21 @@ def test_linear_decay_subtracts_gamma_and_clamps():
     assert run_rule(controller, 1.0, [9.0, 0.0, 0.2, 0.2]) == pytest.approx([0.7, 0.4, 0.1, 0.05])
 
 
-def test_exponential_decay_compounds_exp_minus_lambda_i():
+def test_exponential_decay_is_alpha0_exp_minus_lambda_i_by_default():
+    # The paper's prose (sec. 2.2): alpha_0 exp(-k t)
     controller = ExponentialDecayAlpha(decay_rate=0.1, alpha_min=1e-3, alpha_max=1.0)
+    assert run_rule(controller, 0.8, [0.0, 5.0, 0.2]) == pytest.approx([0.8 * math.exp(-0.1 * i) for i in (1, 2, 3)])
+    assert run_rule(controller, 0.5, [0.0])[0] == pytest.approx(0.8 * math.exp(-0.1))  # alpha_0 stays the first one
+
+
+def test_exponential_decay_compounding_form_is_eq_18_as_printed():
+    controller = ExponentialDecayAlpha(decay_rate=0.1, form="compounding", alpha_min=1e-3, alpha_max=1.0)
     expected, alpha = [], 0.8
     for i in (1, 2, 3):
         alpha *= math.exp(-0.1 * i)
         expected.append(alpha)
     assert run_rule(controller, 0.8, [0.0, 5.0, 0.2]) == pytest.approx(expected)
-    assert expected[-1] == pytest.approx(0.8 * math.exp(-0.6))
+    assert expected[-1] == pytest.approx(0.8 * math.exp(-0.6))  # alpha_0 exp(-lambda i (i + 1) / 2)
 
 
 def test_linear_adaptive_moves_by_beta_times_the_band_error():
@@ -108,16 +115,17 @@ class AlphaUsedRecorder(BaseCallback):
 
 def test_the_update_uses_the_alpha_the_controller_set():
     model = DSAC("MlpPolicy", "Pendulum-v1", **SMALL)
-    controller = LinearAdaptiveAlpha(beta=0.002, v_low=20.0, v_high=1e4, epoch_length=20, initial_alpha=0.01, alpha_max=2.0)
+    controller = LinearAdaptiveAlpha(beta=0.002, v_low=20.0, v_high=1e4, epoch_length=20, initial_alpha=0.01, alpha_max=2.0,
+                                     variance_scale="absolute")  # fmt: skip
     recorder = AlphaUsedRecorder(controller)
     model.learn(600, callback=CallbackList([recorder, controller]))
-    # The first epoch waits for two critic updates (step 53, learning_starts=50), then one every 20 steps
-    assert controller.state["epoch"] == 1 + (600 - 53) // 20
+    # Epochs start with learning (learning_starts=50): one every 20 steps from there
+    assert controller.state["epoch"] == (600 - 50) // 20
     used, set_by_controller = np.array(recorder.pairs).T
     assert len(used) > 400
     np.testing.assert_allclose(used, set_by_controller, rtol=1e-6)
     # V (the predicted return variance) is below the band every epoch: alpha rose step by step
-    assert len(np.unique(np.round(used, 6))) >= 28
+    assert len(np.unique(np.round(used, 6))) >= 27
     assert np.all(np.diff(used) >= 0) and used[-1] > 0.2
     assert not model.learns_ent_coef
 
@@ -133,8 +141,10 @@ def test_a_controller_that_drives_alpha_high_gives_more_entropy_than_one_that_dr
     entropies = {}
     for name, band in {"high": dict(v_low=1e3, v_high=1e4), "low": dict(v_low=-2.0, v_high=-1.0)}.items():
         model = DSAC("MlpPolicy", "Pendulum-v1", learning_rate=1e-3, **SMALL)
-        controller = MultiplicativeAlpha(beta_decay=0.5, beta_inc=2.0, epoch_length=50, initial_alpha=0.1, alpha_min=1e-4, **band)
-        model.learn(1500, callback=controller)
+        controller = MultiplicativeAlpha(beta_decay=0.5, beta_inc=2.0, epoch_length=50, initial_alpha=0.1, alpha_min=1e-4,
+                                         variance_scale="absolute", **band)  # fmt: skip
+        with pytest.warns(UserWarning, match="alpha has been at alpha_m"):  # it sits at a clamp on purpose
+            model.learn(1500, callback=controller)
         entropies[name] = policy_entropy(model)
         assert model.ent_coef_value == pytest.approx(1.0 if name == "high" else 1e-4)
     assert entropies["high"] > entropies["low"] + 0.5, entropies
@@ -142,13 +152,21 @@ def test_a_controller_that_drives_alpha_high_gives_more_entropy_than_one_that_dr
 
 def test_logged_keys_at_each_epoch():
     model = DSAC("MlpPolicy", "Pendulum-v1", **SMALL)
-    controller = LinearAdaptiveAlpha(beta=0.1, epoch_length=100, variance_source="critic_loss", window=50)
-    model.learn(300, callback=controller)
+    controller = LinearAdaptiveAlpha(
+        beta=0.1, epoch_length=100, variance_source="critic_loss", window=50, variance_scale="absolute"
+    )
+    model.learn(350, callback=controller)
     logged = model.logger.name_to_value
-    assert logged["adapt/epoch"] == controller.state["epoch"] >= 2
+    assert logged["adapt/epoch"] == controller.state["epoch"] == 3
     assert logged["adapt/alpha"] == pytest.approx(model.ent_coef_value)
-    assert logged["adapt/variance"] == pytest.approx(population_variance(controller.state["signal"]))
+    assert (
+        logged["adapt/variance"]
+        == logged["adapt/variance_raw"]
+        == pytest.approx(population_variance(controller.state["signal"]))
+    )
     assert logged["adapt/in_band"] in (0.0, 1.0)
+    assert logged["adapt/in_band_fraction"] == pytest.approx(controller.state["epochs_in_band"] / 3)
+    assert logged["adapt/at_clamp"] in (0.0, 1.0)
 
 
 def test_episode_cadence_adjusts_once_per_episode():
@@ -161,7 +179,9 @@ def test_episode_cadence_adjusts_once_per_episode():
 
 def test_reward_signal_is_scaled_by_reward_scale():
     model = DSAC("MlpPolicy", "Pendulum-v1", reward_scale=0.2, **SMALL)
-    controller = LinearDecayAlpha(gamma_decay=0.0, variance_source="reward", window=100, epoch_length=100)
+    controller = LinearDecayAlpha(
+        gamma_decay=0.0, variance_source="reward", window=100, epoch_length=100, adjust_during_warmup=True
+    )
     model.learn(100, callback=controller)
     raw = model.replay_buffer.rewards[:100, 0]
     np.testing.assert_allclose(list(controller.state["signal"]), 0.2 * raw, rtol=1e-5)
@@ -172,15 +192,16 @@ def test_save_mid_run_and_resume_with_a_fresh_controller(tmp_path):
     model = DSAC("MlpPolicy", "Pendulum-v1", **SMALL)
     controller = ExponentialDecayAlpha(decay_rate=0.05, epoch_length=50, variance_source="reward", initial_alpha=0.5)
     model.learn(300, callback=controller)
-    assert controller.state["epoch"] == 6
-    alpha, signal = model.ent_coef_value, list(controller.state["signal"])
+    assert controller.state["epoch"] == 5  # at 100, 150, ..., 300: epochs start with learning (50)
+    assert model.ent_coef_value == pytest.approx(0.5 * math.exp(-0.05 * 5))
+    signal = list(controller.state["signal"])
     model.save(tmp_path / "model.zip")
 
     loaded = DSAC.load(tmp_path / "model.zip", env=model.get_env())
     fresh = ExponentialDecayAlpha(decay_rate=0.05, epoch_length=50, variance_source="reward", initial_alpha=0.5)
     loaded.learn(100, callback=fresh, reset_num_timesteps=False)
-    assert fresh.state["epoch"] == 8
-    assert loaded.ent_coef_value == pytest.approx(alpha * math.exp(-0.05 * 7) * math.exp(-0.05 * 8))
+    assert fresh.state["epoch"] == 7
+    assert loaded.ent_coef_value == pytest.approx(0.5 * math.exp(-0.05 * 7))  # alpha_0 of the first run
     assert list(fresh.state["signal"])[: len(signal)] == signal
     # A controller of another kind starts afresh from its own initial alpha
     other = LinearDecayAlpha(gamma_decay=0.0, epoch_length=50, variance_source="reward", initial_alpha=0.3)
@@ -205,15 +226,15 @@ def test_the_reward_controller_drives_sac_and_tqc(tmp_path, algo, ent_coef):
     model = algo("MlpPolicy", "Pendulum-v1", ent_coef=ent_coef, **kwargs)
     controller = LinearDecayAlpha(gamma_decay=0.02, epoch_length=50, variance_source="reward", initial_alpha=0.2)
     model.learn(300, callback=controller)
-    assert controller.state["epoch"] == 6
-    assert model.logger.name_to_value["train/ent_coef"] == pytest.approx(0.2 - 6 * 0.02)
+    assert controller.state["epoch"] == 5
+    assert model.logger.name_to_value["train/ent_coef"] == pytest.approx(0.2 - 5 * 0.02)
     # Still loadable, alpha kept
     model.save(tmp_path / "model.zip")
     loaded = algo.load(tmp_path / "model.zip")
     if ent_coef == "auto":
-        assert loaded.log_ent_coef.exp().item() == pytest.approx(0.08)
+        assert loaded.log_ent_coef.exp().item() == pytest.approx(0.1)
     else:
-        assert loaded.ent_coef_tensor.item() == pytest.approx(0.08)
+        assert loaded.ent_coef_tensor.item() == pytest.approx(0.1)
 
 
 def test_the_critic_loss_controller_reads_sac_losses():
@@ -224,20 +245,47 @@ def test_the_critic_loss_controller_reads_sac_losses():
     assert controller.state["epoch"] >= 2
 
 
-def test_alpha_controller_replaces_a_controller_callback_and_keeps_its_settings():
-    # As in an Optuna trial: the YAML callback is rebuilt with fixed arguments, the sampled ones
-    # arrive as DSAC's alpha_controller
-    model = DSAC("MlpPolicy", "Pendulum-v1", alpha_controller=dict(kind="linear_adaptive", beta=0.3, v_low=0.1, v_high=2.0), **SMALL)
-    yaml_callback = ExponentialAdaptiveAlpha(beta=1.0, variance_source="reward", epoch_length=50, window=40, initial_alpha=0.2)
-    with pytest.warns(UserWarning, match="replaces the ExponentialAdaptiveAlpha callback"):
-        model.learn(120, callback=[yaml_callback])
-    state = model.alpha_controller_state
-    assert state["kind"] == "LinearAdaptiveAlpha" and state["epoch"] == 2
-    assert state["config"] == dict(
-        variance_source="reward", window=40, epoch_length=50, initial_alpha=0.2, alpha_min=1e-4, alpha_max=1.0,
-        v_low=0.1, v_high=2.0, beta=0.3,
-    )  # fmt: skip
-    assert not hasattr(yaml_callback, "model") or yaml_callback.model is None  # never started
+def test_two_controllers_in_one_run_are_refused():
+    model = DSAC("MlpPolicy", "Pendulum-v1", alpha_controller=dict(kind="linear_adaptive", beta=0.3), **SMALL)
+    with pytest.raises(ValueError, match="two alpha controllers would drive alpha in one run"):
+        model.learn(10, callback=CallbackList([ExponentialAdaptiveAlpha(variance_source="reward")]))
+
+
+def test_the_relative_scale_divides_v_by_its_value_at_the_first_epoch_after_learning_starts():
+    model = DSAC("MlpPolicy", "Pendulum-v1", **SMALL)
+    controller = LinearAdaptiveAlpha(beta=0.1, variance_source="reward", window=100, epoch_length=100, initial_alpha=0.2)
+    model.learn(350, callback=controller)  # epochs at 150 (the reference), 250, 350
+    rewards = model.replay_buffer.rewards[:350, 0].astype(np.float64)
+    reference = population_variance(rewards[50:150])
+    assert controller.state["reference"] == pytest.approx(reference, rel=1e-6)
+    assert controller.state["epoch"] == 2
+    assert controller.state["variance"] == pytest.approx(population_variance(rewards[250:350]) / reference, rel=1e-6)
+    logged = model.logger.name_to_value
+    assert logged["adapt/variance_raw"] == pytest.approx(population_variance(rewards[250:350]), rel=1e-6)
+    assert logged["adapt/variance"] == pytest.approx(logged["adapt/variance_raw"] / reference, rel=1e-6)
+
+
+def test_no_adjustment_before_learning_starts_unless_asked():
+    alphas = {}
+    for during_warmup in (False, True):
+        model = DSAC("MlpPolicy", "Pendulum-v1", **dict(SMALL, learning_starts=400))
+        controller = LinearDecayAlpha(gamma_decay=0.01, epoch_length=100, variance_source="reward", initial_alpha=0.5,
+                                      adjust_during_warmup=during_warmup)  # fmt: skip
+        model.learn(400, callback=controller)  # the model has not trained yet
+        alphas[during_warmup] = (controller.state["epoch"], model.ent_coef_value)
+    assert alphas[False] == (0, pytest.approx(0.5))
+    assert alphas[True] == (4, pytest.approx(0.46))  # epochs at 100, 200, 300, 400
+
+
+def test_a_controller_at_a_clamp_for_k_epochs_warns_once_and_logs_it():
+    model = DSAC("MlpPolicy", "Pendulum-v1", **SMALL)
+    controller = LinearDecayAlpha(gamma_decay=0.2, epoch_length=20, variance_source="reward", initial_alpha=0.5, alpha_min=0.1,
+                                  clamp_warning_epochs=4)  # fmt: skip
+    with pytest.warns(UserWarning, match=r"LinearDecayAlpha: alpha has been at alpha_min=0.1 for 4 epochs") as caught:
+        model.learn(330, callback=controller)  # epochs at 70, 90, ...: alpha 0.3, 0.1, 0.1, ...
+    assert len([w for w in caught if "alpha has been at" in str(w.message)]) == 1
+    assert controller.state["epochs_at_clamp"] == controller.state["epoch"] - 1 >= 10
+    assert model.logger.name_to_value["adapt/at_clamp"] == 1.0
 
 
 def test_return_source_needs_a_distributional_critic():
@@ -257,7 +305,11 @@ BAD_PARAMETERS = [
     (LinearDecayAlpha, dict(alpha_min=0.5, alpha_max=0.1), "alpha_min must be <= alpha_max"),
     (LinearDecayAlpha, dict(alpha_min=0.0), "alpha_min must be a finite float > 0"),
     (LinearDecayAlpha, dict(window=1), "window must be an integer >= 2"),
-    (LinearDecayAlpha, dict(variance_source="advantage"), r"variance_source must be one of \('return', 'reward', 'critic_loss'\)"),
+    (
+        LinearDecayAlpha,
+        dict(variance_source="advantage"),
+        r"variance_source must be one of \('return', 'reward', 'critic_loss'\)",
+    ),
     (LinearDecayAlpha, dict(epoch_length=0), "epoch_length must be an integer >= 1"),
     (LinearDecayAlpha, dict(epoch_length="rollout"), "epoch_length must be an integer >= 1"),
     (LinearDecayAlpha, dict(gamma_decay=-0.1), "gamma_decay must be a finite float >= 0"),

@@ -30,7 +30,7 @@ def critic(request):
 def critic_output(model: DSAC, obs: np.ndarray) -> th.Tensor:
     with th.no_grad():
         out = model.critic(th.as_tensor(obs), th.zeros(len(obs), 1))
-    return th.stack(out) if isinstance(out, tuple) else out
+    return out
 
 
 def test_save_load_restores_every_tensor(tmp_path, critic):
@@ -129,7 +129,11 @@ def test_a_callback_returning_false_stops_training(tmp_path):
     checkpoint = CheckpointCallback(save_freq=25, save_path=str(tmp_path))
     model.learn(1000, callback=[stop, checkpoint])
     assert model.num_timesteps == 75 and stop.calls == 75
-    assert sorted(p.name for p in tmp_path.glob("*.zip")) == ["rl_model_25_steps.zip", "rl_model_50_steps.zip", "rl_model_75_steps.zip"]
+    assert sorted(p.name for p in tmp_path.glob("*.zip")) == [
+        "rl_model_25_steps.zip",
+        "rl_model_50_steps.zip",
+        "rl_model_75_steps.zip",
+    ]
 
 
 @pytest.mark.parametrize(
@@ -236,3 +240,34 @@ def test_n_step_returns_use_the_buffer_discounts():
     powers = th.log(discounts) / np.log(0.9)
     assert th.allclose(powers, powers.round(), atol=1e-4) and set(powers.round().tolist()) <= {1.0, 2.0, 3.0}
     assert (powers.round() == 3).float().mean() > 0.9
+
+
+def test_tau_zero_freezes_the_target_critics_as_sac_allows():
+    model = tiny(tau=0.0)
+    before = [p.clone() for p in model.critic_target.parameters()]
+    model.learn(120)
+    assert model._n_updates > 0
+    assert all(th.equal(a, b) for a, b in zip(before, model.critic_target.parameters(), strict=True))
+    assert not all(th.equal(a, b) for a, b in zip(before, model.critic.parameters(), strict=True))
+
+
+def test_gradient_steps_zero_collects_without_training():
+    model = tiny(gradient_steps=0)
+    weights = [p.clone() for p in model.policy.parameters()]
+    model.learn(150)
+    assert model._n_updates == 0 and model.replay_buffer.size() == 150
+    assert all(th.equal(a, b) for a, b in zip(weights, model.policy.parameters(), strict=True))
+
+
+def test_tqc_spellings_of_the_quantile_settings_are_accepted():
+    # TQC(..., policy_kwargs=dict(n_quantiles=10), top_quantiles_to_drop_per_net=2) as DSAC's quantile critic
+    model = tiny(critic_type="quantile", policy_kwargs=dict(net_arch=[16], n_quantiles=10), top_quantiles_to_drop_per_net=2)
+    assert (model.n_quantiles, model.top_quantiles_to_drop, model.critic.output_dim) == (10, 2, 10)
+    agreeing = tiny(critic_type="quantile", n_quantiles=10, policy_kwargs=dict(net_arch=[16], n_quantiles=10))
+    assert agreeing.n_quantiles == 10
+    with pytest.raises(ValueError, match=r"n_quantiles=7 and policy_kwargs\['n_quantiles'\]=10 disagree"):
+        tiny(critic_type="quantile", n_quantiles=7, policy_kwargs=dict(net_arch=[16], n_quantiles=10))
+    with pytest.raises(ValueError, match="top_quantiles_to_drop=1 and top_quantiles_to_drop_per_net=2 disagree"):
+        tiny(critic_type="quantile", top_quantiles_to_drop=1, top_quantiles_to_drop_per_net=2)
+    with pytest.raises(ValueError, match="top_quantiles_to_drop=2 needs critic_type='quantile'"):
+        tiny(top_quantiles_to_drop_per_net=2)

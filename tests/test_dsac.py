@@ -60,7 +60,7 @@ def test_critic_mean_converges_to_the_scaled_reward(silent_logger, reward_scale,
     obs = th.as_tensor(model.replay_buffer.observations[:256, 0])
     actions = th.as_tensor(model.replay_buffer.actions[:256, 0])
     with th.no_grad():
-        mean, _ = model.critic(obs, actions)
+        mean, _ = model.returns.moments(model.critic(obs, actions))
     assert mean.mean().item() == pytest.approx(expected, abs=0.05 * max(expected, 1.0))
 
 
@@ -133,7 +133,7 @@ def test_unfreeze_ent_coef_gives_alpha_back_to_the_dual_update(silent_logger):
     assert model.learns_ent_coef
     model.train(gradient_steps=2, batch_size=32)
     assert model.ent_coef_value != pytest.approx(0.2, abs=1e-7)
-    with pytest.raises(ValueError, match="ent_coef=0.1 is fixed"):
+    with pytest.raises(ValueError, match=r"ent_coef=0\.1 is fixed"):
         small_dsac(ent_coef=0.1).unfreeze_ent_coef()
 
 
@@ -233,29 +233,36 @@ BAD_ARGUMENTS = [
     (dict(policy_delay=1.5), "policy_delay must be an integer >= 1"),
     (dict(reward_scale=0.0), "reward_scale must be a finite float > 0"),
     (dict(reward_scale=-0.2), "reward_scale must be a finite float > 0"),
-    (dict(tau_b=0.0), r"tau_b must be in \(0, 1\]"),
-    (dict(tau_b=1.5), r"tau_b must be in \(0, 1\]"),
+    (dict(tau_b=0.0), r"tau_b must be None \(= tau\) or in \(0, 1\]"),
+    (dict(tau_b=1.5), r"tau_b must be None \(= tau\) or in \(0, 1\]"),
     (dict(clip_bound=-10.0), "clip_bound must be 'adaptive' or a float > 0"),
     (dict(clip_bound="fixed"), "clip_bound must be 'adaptive' or a float > 0"),
     (dict(critic_type="categorical"), r"critic_type must be one of \(.gaussian., .quantile.\)"),
     (dict(ent_coef="autox"), "ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>'"),
     (dict(ent_coef="auto_-1"), "ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>'"),
     (dict(ent_coef=0.0), "ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>'"),
-    (dict(target_entropy="high"), "target_entropy must be 'auto' or a float"),
-    (dict(ent_coef_learning_rate=0), "ent_coef_learning_rate must be > 0"),
-    (dict(tau=0.0), r"tau must be in \(0, 1\]"),
-    (dict(tau=1.5), r"tau must be in \(0, 1\]"),
+    (dict(target_entropy="high"), r"target_entropy must be one of \('auto', 'reference'\) or a float"),
+    (dict(ent_coef_learning_rate=0), r"ent_coef_learning_rate must be None \(= learning_rate\) or a float > 0"),
+    (dict(tau=-0.1), r"tau must be in \[0, 1\]"),
+    (dict(tau=1.5), r"tau must be in \[0, 1\]"),
     (dict(gamma=1.01), r"gamma must be in \[0, 1\]"),
     (dict(batch_size=0), "batch_size must be an integer >= 1"),
     (dict(buffer_size=1e6), "buffer_size must be an integer >= 1"),
     (dict(learning_starts=-1), "learning_starts must be an integer >= 0"),
-    (dict(gradient_steps=0), r"gradient_steps must be an integer >= 1, or -1"),
+    (dict(gradient_steps=-2), r"gradient_steps must be an integer >= 0, or -1"),
+    (dict(clip_bound=5.0, critic_type="quantile"), "clip_bound=5.0 needs critic_type='gaussian'"),
+    (dict(critic_loss="dsac-t-2025", critic_type="quantile"), "critic_loss='dsac-t-2025' needs critic_type='gaussian'"),
+    (dict(critic_loss="mse"), r"critic_loss must be one of \('dsac-t', 'dsac-t-2025'\)"),
+    (dict(n_quantiles=10), "n_quantiles=10 needs critic_type='quantile'"),
     (dict(learning_rate=-1e-3), "learning_rate must be a float >= 0 or a schedule"),
     (dict(update_stats_window=0), "update_stats_window must be an integer >= 1"),
     (dict(alpha_controller=dict(kind="cosine")), "alpha_controller must be None or a dict with kind in"),
     (dict(alpha_controller=dict(kind="linear_adaptive", v_low=1.0, v_high=0.5)), "v_low must be < v_high"),
     (dict(alpha_controller=dict(kind="linear_decay", gama_decay=0.1)), "unexpected keyword argument 'gama_decay'"),
-    (dict(policy_kwargs=dict(critic_type="quantile")), "critic_type='gaussian' and policy_kwargs\['critic_type'\]='quantile' disagree"),
+    (
+        dict(policy_kwargs=dict(critic_type="quantile")),
+        r"critic_type='gaussian' and policy_kwargs\['critic_type'\]='quantile' disagree",
+    ),
 ]
 
 
@@ -269,13 +276,44 @@ def test_loading_a_file_of_another_algorithm_is_refused(tmp_path):
     from stable_baselines3 import SAC
 
     SAC("MlpPolicy", "Pendulum-v1").save(tmp_path / "sac.zip")
-    with pytest.raises(TypeError, match="policy must be 'MlpPolicy', 'CnnPolicy', 'MultiInputPolicy' or a DSACPolicy subclass, got SACPolicy"):
+    with pytest.raises(
+        TypeError, match="policy must be 'MlpPolicy', 'CnnPolicy', 'MultiInputPolicy' or a DSACPolicy subclass, got SACPolicy"
+    ):
         DSAC.load(tmp_path / "sac.zip")
     (tmp_path / "notes.zip").write_text("not a model")
     with pytest.raises(ValueError, match="wasn't a zip-file"):
         DSAC.load(tmp_path / "notes.zip")
 
 
-def test_a_discrete_action_space_is_refused():
-    with pytest.raises(TypeError, match=r"env.action_space must be a gymnasium.spaces.Box, got Discrete\(2\)"):
-        DSAC("MlpPolicy", "CartPole-v1")
+def test_a_discrete_action_space_is_refused_as_sb3_refuses_it():
+    # Catchable as SB3's unsupported-space AssertionError, and as the TypeError of earlier versions
+    for error in (AssertionError, TypeError):
+        with pytest.raises(error, match=r"env.action_space must be a gymnasium.spaces.Box .*Discrete\(2\)"):
+            DSAC("MlpPolicy", "CartPole-v1")
+
+
+def test_reference_target_entropy_is_minus_dim_a_in_the_env_action_units(tmp_path):
+    # Humanoid's 17 actions are bounded by +-0.4: -17 - 17 log(0.4) = -1.4231 in SB3's squashed units
+    humanoid = DSAC("MlpPolicy", "Humanoid-v4", target_entropy="reference", buffer_size=1000, policy_kwargs=dict(net_arch=[8]))
+    assert humanoid.temperature.target_entropy == pytest.approx(-17 - 17 * np.log(0.4)) == pytest.approx(-1.4231, abs=1e-4)
+    # Pendulum's torque is bounded by +-2: -1 - log 2; the default stays SB3's -dim(A)
+    assert small_dsac(target_entropy="reference").temperature.target_entropy == pytest.approx(-1 - np.log(2.0))
+    assert small_dsac().temperature.target_entropy == -1.0
+    model = small_dsac(target_entropy="reference")
+    model.learn(80)
+    assert model.logger.name_to_value["train/target_entropy"] == pytest.approx(-1 - np.log(2.0))
+    model.save(tmp_path / "model.zip")
+    assert DSAC.load(tmp_path / "model.zip").temperature.target_entropy == pytest.approx(-1 - np.log(2.0))
+    humanoid.env.close()
+
+
+@pytest.mark.parametrize(("tau", "tau_b", "follows_last_batch"), [(1.0, None, True), (1.0, 0.005, False), (0.005, 1.0, True)])
+def test_tau_b_follows_tau_unless_given(silent_logger, tau, tau_b, follows_last_batch):
+    # With an effective tau_b of 1, sigma_bar is the last batch's mean std, which train/return_std logs
+    model = small_dsac(tau=tau, tau_b=tau_b)
+    model.set_logger(silent_logger)
+    fill_constant_buffer(model, reward=0.5, done=False)
+    model.train(gradient_steps=3, batch_size=32)
+    model.train(gradient_steps=1, batch_size=32)
+    last_batch_std = model.logger.name_to_value["train/return_std"]
+    assert (model.return_std_bar.mean().item() == pytest.approx(last_batch_std, rel=1e-5)) is follows_last_batch

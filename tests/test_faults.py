@@ -51,7 +51,9 @@ def test_non_finite_inputs_are_refused_by_default(what):
 def test_a_non_finite_loss_stops_training_and_names_the_step():
     # With the input check off, a NaN reward reaches the update: the loss is caught
     model = DSAC("MlpPolicy", Corrupt("reward", at=35), check_inputs=False, **TINY)
-    with pytest.raises(FloatingPointError, match=r"DSAC: critic_loss became nan at gradient step \d+ \(env step \d+\)") as error:
+    with pytest.raises(
+        FloatingPointError, match=r"DSAC: critic_loss became nan at gradient step \d+ \(env step \d+\)"
+    ) as error:
         model.learn(200)
     # Also a ValueError: rl-zoo3's Optuna objective prunes such a trial instead of stopping the study
     assert isinstance(error.value, ValueError)

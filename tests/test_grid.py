@@ -10,7 +10,7 @@ import optuna
 from stable_baselines3.common.save_util import load_from_zip_file
 
 ROOT = Path(__file__).resolve().parent.parent
-GRID = [sys.executable, str(ROOT / "zoo_scripts" / "grid.py"), "--variants", "dsac-t", "exp-adaptive", "--seeds", "0", "1",
+GRID = [sys.executable, "-m", "zoo_scripts.grid", "--variants", "dsac-t", "exp-adaptive", "--seeds", "0", "1",
         "--envs", "Pendulum-v1", "-n", "400", "--eval-freq", "100", "--eval-episodes", "1", "--checkpoint-freq", "150",
         "-params", "learning_starts:50", "policy_kwargs:dict(net_arch=[32])"]  # fmt: skip
 POINTS = [("dsac-t", 0), ("dsac-t", 1), ("exp-adaptive", 0), ("exp-adaptive", 1)]
@@ -18,7 +18,9 @@ POINTS = [("dsac-t", 0), ("dsac-t", 1), ("exp-adaptive", 0), ("exp-adaptive", 1)
 
 def grid(folder: Path, *extra: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.Popen([*GRID, "-f", str(folder), *extra], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return subprocess.Popen(
+        [*GRID, "-f", str(folder), *extra], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
 
 
 def finish(process: subprocess.Popen) -> str:
@@ -59,13 +61,12 @@ def test_grid_runs_each_point_once_skips_finished_ones_and_resumes_an_interrupte
     assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [100, 200, 300, 400]
 
     # Figures and the score table from these run folders
-    sys.path.insert(0, str(ROOT / "zoo_scripts"))
-    import plot_grid
+    from zoo_scripts import plot_grid
 
     plot_grid.main(["-f", str(tmp_path), "-o", str(tmp_path / "results"), "--smooth", "2"])
     for name in ("returns_Pendulum-v1.png", "critic_loss_Pendulum-v1.png"):
         assert (tmp_path / "results" / name).stat().st_size > 10_000
-    import plot_q_bias
+    from zoo_scripts import plot_q_bias
 
     plot_q_bias.main(["-f", str(tmp_path), "-o", str(tmp_path / "results"), "--episodes", "1"])
     assert (tmp_path / "results" / "q_bias_Pendulum-v1.png").stat().st_size > 10_000
@@ -73,7 +74,9 @@ def test_grid_runs_each_point_once_skips_finished_ones_and_resumes_an_interrupte
     assert len(rows) == 2 and all(np.isfinite(float(row.split("|")[4].split("+/-")[0])) for row in rows)
     table = (tmp_path / "results" / "scores.md").read_text()
     for variant in ("dsac-t", "exp-adaptive"):
-        finals = np.array([np.load(run_folder(tmp_path, variant, s) / "evaluations.npz")["results"][-1].mean() for s in (0, 1)])
+        finals = np.array(
+            [np.load(run_folder(tmp_path, variant, s) / "evaluations.npz")["results"][-1].mean() for s in (0, 1)]
+        )
         assert f"| Pendulum-v1 | {variant} | 2 | {finals.mean():.1f} +/- {finals.std():.1f} |" in table
 
 
@@ -88,5 +91,9 @@ def test_two_workers_on_one_store_run_each_point_exactly_once(tmp_path):
         log = (tmp_path / "Pendulum-v1" / variant / f"seed{seed}" / "grid_point.log").read_text()
         assert log.count("Saving to") == 1, (variant, seed)
     storage = optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(store))
-    complete = [t for t in optuna.load_study(storage=storage, study_name="shared").trials if t.state == optuna.trial.TrialState.COMPLETE]
+    complete = [
+        t
+        for t in optuna.load_study(storage=storage, study_name="shared").trials
+        if t.state == optuna.trial.TrialState.COMPLETE
+    ]
     assert sorted(t.params["point"] for t in complete) == sorted(f"Pendulum-v1|{v}|{s}" for v, s in POINTS)

@@ -10,11 +10,22 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 from sb3_dsac import DSAC
-from sb3_dsac.common.quantile import quantile_huber_loss, quantile_td_targets
+from sb3_dsac.common.distribution import SoftTDTarget
+from sb3_dsac.common.gaussian import GaussianReturns
+from sb3_dsac.common.quantile import QuantileReturns, quantile_huber_loss, quantile_td_targets
 from sb3_dsac.common.risk import RiskMeasure
 from tests.test_dsac import fill_constant_buffer
 
 SMALL = dict(learning_starts=64, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0, critic_type="quantile")
+
+
+def quantile_value(spec: str, quantiles: th.Tensor) -> th.Tensor:
+    """The quantile critic type's risk value of one set of quantiles."""
+    return QuantileReturns().risk_value(quantiles, RiskMeasure.parse(spec))
+
+
+def td_target(next_log_prob, rewards, dones, discounts, alpha) -> SoftTDTarget:
+    return SoftTDTarget(rewards, (1.0 - dones) * discounts, alpha * next_log_prob)
 
 
 def test_quantile_huber_loss_equals_the_hand_value():
@@ -49,7 +60,7 @@ def test_quantile_targets_take_the_per_quantile_twin_minimum_and_mask_terminals(
     next_log_prob = th.tensor([[1.0], [2.0]])
     rewards = th.tensor([[0.5], [1.0]])
     dones = th.tensor([[0.0], [1.0]])
-    targets = quantile_td_targets(next_quantiles, next_log_prob, rewards, dones, 0.9, th.tensor(0.1))
+    targets = quantile_td_targets(next_quantiles, td_target(next_log_prob, rewards, dones, 0.9, th.tensor(0.1)))
     assert targets.shape == (2, 1, 3)
     expected_first = 0.5 + 0.9 * (th.tensor([1.0, 3.0, 6.0]) - 0.1)
     assert th.allclose(targets[0, 0], expected_first)
@@ -59,11 +70,13 @@ def test_quantile_targets_take_the_per_quantile_twin_minimum_and_mask_terminals(
 def test_quantile_targets_can_drop_the_top_quantiles_like_tqc():
     next_quantiles = th.tensor([[[1.0, 5.0, 6.0], [2.0, 3.0, 9.0]]])
     zeros = th.zeros(1, 1)
-    targets = quantile_td_targets(next_quantiles, zeros, zeros, zeros, 1.0, th.tensor(0.0), top_quantiles_to_drop=1)
+    targets = quantile_td_targets(next_quantiles, td_target(zeros, zeros, zeros, 1.0, th.tensor(0.0)), top_quantiles_to_drop=1)
     # Pooled and sorted: 1 2 3 5 6 9; drop the top 1 per critic (2 in all)
     assert th.equal(targets[0, 0], th.tensor([1.0, 2.0, 3.0, 5.0]))
     discounts = th.tensor([[0.5]])
-    targets = quantile_td_targets(next_quantiles, zeros, zeros, zeros, discounts, th.tensor(0.0), top_quantiles_to_drop=0)
+    targets = quantile_td_targets(
+        next_quantiles, td_target(zeros, zeros, zeros, discounts, th.tensor(0.0)), top_quantiles_to_drop=0
+    )
     assert th.equal(targets[0, 0], 0.5 * th.tensor([1.0, 2.0, 3.0, 5.0, 6.0, 9.0]))
 
 
@@ -87,9 +100,9 @@ def test_quantile_critic_converges_to_the_scaled_reward(silent_logger, top_quant
 
 def test_cvar_of_uniform_quantiles_is_the_mean_of_the_lowest_fraction():
     quantiles = th.arange(1.0, 9.0)  # 8 quantiles: 1 .. 8
-    assert RiskMeasure.parse("cvar_0.25").quantile_value(quantiles).item() == pytest.approx(1.5)
-    assert RiskMeasure.parse("cvar_0.5").quantile_value(quantiles).item() == pytest.approx(2.5)
-    assert RiskMeasure.parse("cvar_1").quantile_value(quantiles).item() == pytest.approx(4.5)
+    assert quantile_value("cvar_0.25", quantiles).item() == pytest.approx(1.5)
+    assert quantile_value("cvar_0.5", quantiles).item() == pytest.approx(2.5)
+    assert quantile_value("cvar_1", quantiles).item() == pytest.approx(4.5)
     # A level between two quantiles weighs the partial one by its share: eta = 0.1875 = 1.5 / 8
     weights = RiskMeasure.parse("cvar_0.1875").quantile_weights(8)
     assert th.allclose(weights, th.tensor([2 / 3, 1 / 3, 0, 0, 0, 0, 0, 0]))
@@ -97,18 +110,18 @@ def test_cvar_of_uniform_quantiles_is_the_mean_of_the_lowest_fraction():
 
 def test_neutral_wang_and_mean_std_weights():
     quantiles = th.tensor([[-2.0, 0.0, 1.0, 5.0]])
-    assert RiskMeasure.parse("neutral").quantile_value(quantiles).item() == pytest.approx(1.0)
+    assert quantile_value("neutral", quantiles).item() == pytest.approx(1.0)
     # Wang with eta = 0 is the mean; eta < 0 moves weight to the low quantiles, eta > 0 to the high
-    assert RiskMeasure.parse("wang_0").quantile_value(quantiles).item() == pytest.approx(1.0)
+    assert quantile_value("wang_0", quantiles).item() == pytest.approx(1.0)
     averse = RiskMeasure.parse("wang_-0.75").quantile_weights(4)
     seeking = RiskMeasure.parse("wang_0.75").quantile_weights(4)
     assert averse.sum().item() == pytest.approx(1.0) and seeking.sum().item() == pytest.approx(1.0)
     assert th.all(averse[:-1] > averse[1:]) and th.all(seeking[:-1] < seeking[1:])
     # w_0 = Phi(Phi^-1(0.25) + 0.75)
     assert averse[0].item() == pytest.approx(0.5 * (1 + math.erf((-0.6744898 + 0.75) / math.sqrt(2))), abs=1e-5)
-    assert RiskMeasure.parse("wang_-0.75").quantile_value(quantiles).item() < 1.0
+    assert quantile_value("wang_-0.75", quantiles).item() < 1.0
     std = quantiles.std(unbiased=False).item()
-    assert RiskMeasure.parse("mean_std_0.5").quantile_value(quantiles).item() == pytest.approx(1.0 - 0.5 * std)
+    assert quantile_value("mean_std_0.5", quantiles).item() == pytest.approx(1.0 - 0.5 * std)
 
 
 @pytest.mark.parametrize("spec", ["neutral", "cvar_0.1", "cvar_0.5", "wang_-0.75", "wang_0.3", "mean_std_1.5"])
@@ -118,13 +131,16 @@ def test_gaussian_closed_forms_match_the_quantile_limit(spec):
     levels = (th.arange(n, dtype=th.float64) + 0.5) / n
     quantiles = 2.0 + 3.0 * math.sqrt(2) * th.erfinv(2 * levels - 1)
     risk = RiskMeasure.parse(spec)
-    closed = risk.gaussian_value(th.tensor(2.0), th.tensor(3.0)).item()
-    assert risk.quantile_value(quantiles.float()).item() == pytest.approx(closed, abs=0.01)
+    gaussian = th.tensor([2.0, math.log(math.expm1(3.0))])  # (mu, softplus^-1 sigma) as the critic outputs them
+    closed = GaussianReturns().risk_value(gaussian, risk).item()
+    assert QuantileReturns().risk_value(quantiles.float(), risk).item() == pytest.approx(closed, abs=0.01)
 
 
 @pytest.mark.parametrize("spec", ["risky", "cvar_0", "cvar_1.5", "cvar_x", "wang_", "mean_std_nan", "CVaR_0.1"])
 def test_bad_risk_strings_list_what_is_allowed(spec):
-    with pytest.raises(ValueError, match=r"risk must be one of \('neutral', 'cvar_<eta in \(0, 1\]>', 'wang_<eta>', 'mean_std_<lambda>'\)"):
+    with pytest.raises(
+        ValueError, match=r"risk must be one of \('neutral', 'cvar_<eta in \(0, 1\]>', 'wang_<eta>', 'mean_std_<lambda>'\)"
+    ):
         DSAC("MlpPolicy", "Pendulum-v1", risk=spec)
 
 
@@ -133,9 +149,8 @@ def test_risk_changes_the_actor_objective(silent_logger):
     obs = th.randn(16, 3)
     with th.no_grad():
         quantiles = model.critic(obs, th.zeros(16, 1))
-        neutral = model._policy_value(quantiles)
-        model.risk_measure = RiskMeasure.parse("cvar_0.2")
-        averse = model._policy_value(quantiles)
+        neutral = model.returns.policy_value(quantiles, model.risk_measure)
+        averse = model.returns.policy_value(quantiles, RiskMeasure.parse("cvar_0.2"))
     assert th.allclose(neutral[:, 0], quantiles.mean(-1).min(-1).values)
     # CVaR_0.2 of 25 quantiles: the mean of the 5 lowest levels, then the twin minimum
     assert th.allclose(averse[:, 0], quantiles[..., :5].mean(-1).min(-1).values, atol=1e-6)
@@ -144,8 +159,11 @@ def test_risk_changes_the_actor_objective(silent_logger):
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        (dict(top_quantiles_to_drop=2), "top_quantiles_to_drop needs critic_type='quantile'"),
-        (dict(critic_type="quantile", top_quantiles_to_drop=25), r"top_quantiles_to_drop must be None or an integer in \[0, n_quantiles=25\)"),
+        (dict(top_quantiles_to_drop=2), "top_quantiles_to_drop=2 needs critic_type='quantile'"),
+        (
+            dict(critic_type="quantile", top_quantiles_to_drop=25),
+            r"top_quantiles_to_drop must be None or an integer in \[0, n_quantiles=25\)",
+        ),
         (dict(critic_type="quantile", top_quantiles_to_drop=-1), r"top_quantiles_to_drop must be None or an integer"),
         (dict(critic_type="quantile", n_quantiles=1), "n_quantiles must be an integer >= 2"),
     ],
@@ -163,7 +181,7 @@ def test_save_load_restores_the_quantile_critic(tmp_path):
     loaded = DSAC.load(tmp_path / "model.zip")
     assert (loaded.critic_type, loaded.n_quantiles, loaded.risk) == ("quantile", 7, "cvar_0.3")
     assert loaded.risk_measure == RiskMeasure("cvar", 0.3)
-    assert loaded.critic.n_quantiles == 7
+    assert loaded.critic.output_dim == 7
     np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
     with th.no_grad():
         t_obs, t_act = th.as_tensor(obs), th.zeros(8, 1)

@@ -35,7 +35,7 @@ def snapshot():
     return dict(num_timesteps=model.num_timesteps, n_updates=model._n_updates, alpha=model.ent_coef_value,
                 std_bar=model.return_std_bar.tolist(), buffer_size=model.replay_buffer.size(),
                 buffer_head=model.replay_buffer.observations[:300, 0].tolist(), epoch=state["epoch"],
-                signal=list(state["signal"]), frozen=model.ent_coef_frozen)
+                signal=list(state["signal"]), frozen=model.temperature.frozen)
 
 loaded = snapshot()
 model.learn(200, callback=ExponentialDecayAlpha(**controller), reset_num_timesteps=False)
@@ -76,10 +76,11 @@ def test_resume_in_a_new_process_continues_exactly(tmp_path, critic_type):
     assert after["buffer_size"] == 500
     assert after["buffer_head"] == loaded["buffer_head"]
     assert after["epoch"] == before["epoch"] + 4
-    expected_alpha = before["alpha"]
-    for epoch in range(before["epoch"] + 1, after["epoch"] + 1):
-        expected_alpha *= np.exp(-CONTROLLER["decay_rate"] * epoch)
-    assert after["alpha"] == pytest.approx(expected_alpha, rel=1e-5)
+    # Eq. 18, plain form, from the alpha_0 of the first run: alpha_i = alpha_0 exp(-lambda i)
+    assert before["alpha"] == pytest.approx(CONTROLLER["initial_alpha"] * np.exp(-CONTROLLER["decay_rate"] * before["epoch"]))
+    assert after["alpha"] == pytest.approx(
+        CONTROLLER["initial_alpha"] * np.exp(-CONTROLLER["decay_rate"] * after["epoch"]), rel=1e-5
+    )
     # The reward window (400 values) kept the last 200 saved values and appended the 200 new ones
     assert len(before["signal"]) == 300 and len(after["signal"]) == 400
     assert after["signal"][:200] == pytest.approx(before["signal"][100:])

@@ -11,13 +11,16 @@ import optuna
 import pytest
 import yaml
 
+from sb3_dsac import DSAC
 from sb3_dsac.zoo import convert_dsac_params, default_config_path, register_rl_zoo3
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ["--num-threads", "1", "-params", "policy_kwargs:dict(net_arch=[32, 32])", "learning_starts:50"]
 
 
-def run(args: list[str], cwd: Path, extra_env: dict[str, str] | None = None, check: bool = True) -> subprocess.CompletedProcess:
+def run(
+    args: list[str], cwd: Path, extra_env: dict[str, str] | None = None, check: bool = True
+) -> subprocess.CompletedProcess:
     """Run ``python <args>`` with this checkout first on the path (the installed start-up hook still runs)."""
     env = {key: value for key, value in os.environ.items() if key != "SB3_DSAC_NO_ZOO_REGISTRATION"}
     env.update(PYTHONPATH=str(ROOT), MUJOCO_GL="egl", **(extra_env or {}))
@@ -42,19 +45,59 @@ def test_bare_train_writes_the_model_and_enjoy_runs_it(tmp_path):
     data = saved_data(model_zip)
     assert data["num_timesteps"] == 300 and data["critic_type"] == "gaussian"
     # The default hyperparameters came from this package's hyperparams/dsac.yml
-    config = yaml.load((tmp_path / "logs" / "dsac" / "Pendulum-v1_1" / "Pendulum-v1" / "config.yml").read_text(), Loader=yaml.UnsafeLoader)
+    config = yaml.load(
+        (tmp_path / "logs" / "dsac" / "Pendulum-v1_1" / "Pendulum-v1" / "config.yml").read_text(), Loader=yaml.UnsafeLoader
+    )
     assert dict(config)["learning_rate"] == 1e-3
 
-    result = run(["-m", "rl_zoo3.enjoy", "--algo", "dsac", "--env", "Pendulum-v1", "-f", "logs", "-n", "200", "--no-render"], tmp_path)
+    result = run(
+        ["-m", "rl_zoo3.enjoy", "--algo", "dsac", "--env", "Pendulum-v1", "-f", "logs", "-n", "200", "--no-render"], tmp_path
+    )
     assert "Mean reward" in result.stdout or "Atari Episode Score" in result.stdout or "Episode Reward" in result.stdout
 
 
 def test_record_video_writes_an_mp4(tmp_path):
     no_updates = ["--num-threads", "1", "-params", "n_envs:1", "buffer_size:1000"]
     run(["-m", "rl_zoo3.train", "--algo", "dsac", "--env", "Swimmer-v4", "-n", "100", "-f", "logs", *no_updates], tmp_path)
-    run(["-m", "rl_zoo3.record_video", "--algo", "dsac", "--env", "Swimmer-v4", "-f", "logs", "-n", "20", "-o", "video"], tmp_path)
+    run(
+        ["-m", "rl_zoo3.record_video", "--algo", "dsac", "--env", "Swimmer-v4", "-f", "logs", "-n", "20", "-o", "video"],
+        tmp_path,
+    )
     videos = list((tmp_path / "video").glob("*.mp4"))
     assert len(videos) == 1 and videos[0].stat().st_size > 1000
+
+
+def test_enjoy_and_record_video_wrappers_work_without_the_start_up_hook(tmp_path):
+    off = {"SB3_DSAC_NO_ZOO_REGISTRATION": "1"}
+    run(["-m", "sb3_dsac.train", "--algo", "dsac", "--env", "Pendulum-v1", "-n", "100", "-f", "logs", *TINY], tmp_path, off)
+    result = run(
+        ["-m", "sb3_dsac.enjoy", "--algo", "dsac", "--env", "Pendulum-v1", "-f", "logs", "-n", "200", "--no-render"],
+        tmp_path,
+        off,
+    )
+    assert "Episode Reward" in result.stdout or "Mean reward" in result.stdout, result.stdout[-2000:]
+    run(
+        ["-m", "sb3_dsac.record_video", "--algo", "dsac", "--env", "Pendulum-v1", "-f", "logs", "-n", "20", "-o", "video"],
+        tmp_path,
+        off,
+    )
+    videos = list((tmp_path / "video").glob("*.mp4"))
+    assert len(videos) == 1 and videos[0].stat().st_size > 1000
+
+
+def test_registration_is_all_or_nothing(monkeypatch):
+    # As on an rl-zoo3 whose ExperimentManager takes other arguments: nothing is registered
+    from rl_zoo3 import exp_manager, hyperparams_opt, utils
+
+    for registry in (utils.ALGOS, hyperparams_opt.HYPERPARAMS_SAMPLER, hyperparams_opt.HYPERPARAMS_CONVERTER):
+        monkeypatch.delitem(registry, "dsac", raising=False)
+    monkeypatch.setattr(exp_manager.ExperimentManager, "__init__", lambda self, settings: None)
+    with pytest.raises(
+        TypeError, match=r"ExperimentManager.__init__\(self, settings\) has no \(args, algo, ..., config=...\) signature"
+    ):
+        register_rl_zoo3()
+    assert "dsac" not in utils.ALGOS and "dsac" not in hyperparams_opt.HYPERPARAMS_SAMPLER
+    assert "dsac" not in hyperparams_opt.HYPERPARAMS_CONVERTER
 
 
 def test_the_wrapper_works_without_the_start_up_hook_and_plain_rl_zoo3_still_works(tmp_path):
@@ -91,12 +134,15 @@ def test_optimize_on_a_journal_storage_samples_and_uses_the_controller(tmp_path)
         data = saved_data(tmp_path / "opt" / f"trial_{trial.number}" / "best_model.zip")
         assert data["alpha_controller"] == convert_dsac_params(trial.params)["alpha_controller"]
         state = data["alpha_controller_state"]
-        assert state["kind"] == {"linear_adaptive": "LinearAdaptiveAlpha", "exponential_adaptive": "ExponentialAdaptiveAlpha"}[
-            trial.params["controller"]
-        ]
+        assert (
+            state["kind"]
+            == {"linear_adaptive": "LinearAdaptiveAlpha", "exponential_adaptive": "ExponentialAdaptiveAlpha"}[
+                trial.params["controller"]
+            ]
+        )
         for name in ("beta", "v_low", "v_high"):
             assert state["config"][name] == pytest.approx(trial.params[name])
-        assert data["ent_coef_frozen"] is True
+        assert DSAC.load(tmp_path / "opt" / f"trial_{trial.number}" / "best_model.zip").temperature.frozen
 
 
 def test_trial_id_replays_a_stored_trial_and_two_workers_share_a_study(tmp_path):
@@ -107,7 +153,10 @@ def test_trial_id_replays_a_stored_trial_and_two_workers_share_a_study(tmp_path)
     commands = [optimize(tmp_path, storage, "shared", 1, f"opt{i}") for i in range(2)]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     env.pop("SB3_DSAC_NO_ZOO_REGISTRATION", None)
-    workers = [subprocess.Popen([sys.executable, *cmd], cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT) for cmd in commands]
+    workers = [
+        subprocess.Popen([sys.executable, *cmd], cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        for cmd in commands
+    ]
     for worker in workers:
         output = worker.communicate(timeout=600)[0].decode()
         assert worker.returncode == 0, output[-3000:]
@@ -115,9 +164,24 @@ def test_trial_id_replays_a_stored_trial_and_two_workers_share_a_study(tmp_path)
     assert len([t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]) == 2
     assert {t.number for t in study.trials} == {0, 1}
 
-    trial = study.trials[1]
-    run(["-m", "rl_zoo3.train", "--algo", "dsac", "--env", "Pendulum-v1", "-n", "120", "-f", "replay", "--num-threads", "1",
-         "--storage", storage, "--study-name", "shared", "--trial-id", "1"], tmp_path)  # fmt: skip
+    # Trial 0: rl-zoo3 itself skips it (``if self.trial_id:``); DSAC's registration replays it
+    trial = study.trials[0]
+    replay = [
+        "-m",
+        "rl_zoo3.train",
+        "--algo",
+        "dsac",
+        "--env",
+        "Pendulum-v1",
+        "-n",
+        "120",
+        "-f",
+        "replay",
+        "--num-threads",
+        "1",
+    ]
+    output = run([*replay, "--storage", storage, "--study-name", "shared", "--trial-id", "0"], tmp_path).stdout
+    assert "Loading from Optuna study" in output
     data = saved_data(tmp_path / "replay" / "dsac" / "Pendulum-v1_1" / "Pendulum-v1.zip")
     expected = convert_dsac_params(trial.params)
     assert data["alpha_controller"] == expected["alpha_controller"]
@@ -132,7 +196,9 @@ def env_entries() -> list[str]:
 
 
 def test_the_yaml_lists_the_paper_and_mujoco_tasks():
-    expected = {"Pendulum-v1"} | {f"{task}-v{v}" for task in ["Humanoid", "Swimmer", "HalfCheetah", "Ant", "Hopper", "Walker2d"] for v in (4, 5)}
+    expected = {"Pendulum-v1"} | {
+        f"{task}-v{v}" for task in ["Humanoid", "Swimmer", "HalfCheetah", "Ant", "Hopper", "Walker2d"] for v in (4, 5)
+    }
     assert set(env_entries()) == expected
 
 
@@ -145,7 +211,7 @@ def test_every_yaml_entry_builds_a_model(tmp_path, env_id):
     manager = ExperimentManager(args, "dsac", env_id, str(tmp_path), n_timesteps=10, seed=0, verbose=0)
     model, _ = manager.setup_experiment()
     try:
-        assert type(model).__name__ == "DSAC" and model.num_timesteps == 0
+        assert isinstance(model, DSAC) and model.num_timesteps == 0
         if env_id.startswith(("Humanoid", "Swimmer")):
             # The paper's Table 2 set and its controller callback
             assert (model.tau, model.reward_scale, model.clip_bound, model.n_envs) == (0.001, 0.2, 10.0, 6)
@@ -154,3 +220,28 @@ def test_every_yaml_entry_builds_a_model(tmp_path, env_id):
             assert len(controllers) == 1 and controllers[0].variance_source == "reward" and controllers[0].beta == 1.0
     finally:
         model.env.close()
+
+
+def test_a_sampled_controller_replaces_the_yaml_controller_and_keeps_its_settings():
+    # As in an Optuna trial: rl-zoo3 rebuilds the YAML callback with fixed arguments, and the
+    # sampled ones arrive as alpha_controller
+    from stable_baselines3.common.callbacks import CallbackList
+
+    from sb3_dsac.callbacks import ExponentialAdaptiveAlpha
+    from sb3_dsac.zoo import ZooDSAC
+
+    sampled = dict(kind="linear_adaptive", beta=0.3, v_low=0.1, v_high=2.0)
+    model = ZooDSAC("MlpPolicy", "Pendulum-v1", alpha_controller=sampled, learning_starts=50, batch_size=32,
+                    policy_kwargs=dict(net_arch=[32, 32]), seed=0)  # fmt: skip
+    yaml_callback = ExponentialAdaptiveAlpha(beta=1.0, variance_source="reward", epoch_length=50, window=40, initial_alpha=0.2,
+                                             variance_scale="absolute")  # fmt: skip
+    with pytest.warns(UserWarning, match="replaces the ExponentialAdaptiveAlpha callback"):
+        model.learn(150, callback=CallbackList([yaml_callback]))
+    state = model.alpha_controller_state
+    assert state["kind"] == "LinearAdaptiveAlpha" and state["epoch"] == 2
+    assert state["config"] == dict(
+        variance_source="reward", variance_scale="absolute", window=40, epoch_length=50, initial_alpha=0.2, alpha_min=1e-4,
+        alpha_max=1.0, v_low=0.1, v_high=2.0, adjust_during_warmup=False, clamp_warning_epochs=10, beta=0.3,
+    )  # fmt: skip
+    assert model.alpha_controller == sampled  # the saved argument is the trial's sample
+    assert not hasattr(yaml_callback, "model") or yaml_callback.model is None  # never started

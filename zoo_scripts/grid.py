@@ -1,7 +1,7 @@
 """
 The paper's experiment grid: variants x seeds x envs, each an ordinary rl-zoo3 run folder.
 
-    python zoo_scripts/grid.py --variants dsac-t exp-adaptive --seeds 0 1 --envs Swimmer-v4 -n 50000 -f logs/grid
+    python -m zoo_scripts.grid --variants dsac-t exp-adaptive --seeds 0 1 --envs Swimmer-v4 -n 50000 -f logs/grid
 
 Defaults are the paper's: the five DSAC variants, 4 seeds, Humanoid-v4 and Swimmer-v4, 1.5e6 steps,
 the Table 2 settings of ``hyperparams/dsac.yml``; ``sac`` and ``tqc`` join as extra rows with
@@ -14,13 +14,14 @@ from its last checkpoint (model with its controller state, replay buffer, evalua
 every ``--checkpoint-freq`` steps) in the same folder, with ``num_timesteps`` continuing.
 
 A worker killed outright leaves its trial RUNNING in the store: delete that trial (or the whole
-store: it only holds the queue) before restarting. Work is shared through an Optuna storage used as a queue: every grid point is enqueued once as a
-trial, and each worker takes the next waiting one. Locally (the default) the storage is a journal
-file in the grid folder and ``--workers`` threads (default: the number of cores) each run one
-point at a time. On several machines, with one shared ``--storage`` (an SQLAlchemy URL or a
-journal ``.log`` file on a shared disk), a shared ``--folder`` and one ``--study-name``: run the
-command once to queue the grid (``--workers 0`` queues without training), then the same command
-with ``--join`` on every machine. Optuna hands each waiting trial to exactly one worker.
+store: it only holds the queue) before restarting. Work is shared through an Optuna storage used as
+a queue: every grid point is enqueued once as a trial, and each worker takes the next waiting one.
+Locally (the default) the storage is a journal file in the grid folder and ``--workers`` threads
+(default: the number of cores) each run one point at a time. On several machines, with one shared
+``--storage`` (an SQLAlchemy URL or a journal ``.log`` file on a shared disk), a shared ``--folder``
+and one ``--study-name``: run the command once to queue the grid (``--workers 0`` queues without
+training), then the same command with ``--join`` on every machine. Optuna hands each waiting trial
+to exactly one worker.
 """
 
 import argparse
@@ -74,7 +75,7 @@ def run_point(point: str, args: argparse.Namespace) -> None:
     if is_finished(args.folder, env_id, variant, int(seed)):
         return
     command = [
-        sys.executable, str(Path(__file__).with_name("grid_point.py")), "--env", env_id, "--variant", variant,
+        sys.executable, "-m", "zoo_scripts.grid_point", "--env", env_id, "--variant", variant,
         "--seed", seed, "-n", str(args.n_timesteps), "-f", args.folder, "--eval-freq", str(args.eval_freq),
         "--eval-episodes", str(args.eval_episodes), "--checkpoint-freq", str(args.checkpoint_freq),
     ]  # fmt: skip
@@ -83,7 +84,13 @@ def run_point(point: str, args: argparse.Namespace) -> None:
     log = point_dir(args.folder, env_id, variant, int(seed)) / "grid_point.log"
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a") as output:
-        subprocess.run(command, check=True, stdout=output, stderr=subprocess.STDOUT)
+        subprocess.run(command, check=True, stdout=output, stderr=subprocess.STDOUT, env=with_repository_on_path())
+
+
+def with_repository_on_path() -> dict[str, str]:
+    """The environment with this repository first on ``PYTHONPATH``, so that ``-m zoo_scripts.<name>`` runs from any folder."""
+    root = str(Path(__file__).resolve().parent.parent)
+    return dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
 
 
 def open_study(args: argparse.Namespace) -> optuna.Study:

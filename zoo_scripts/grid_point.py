@@ -1,7 +1,7 @@
 """
 Train one grid point of ``grid.py`` to its budget, resuming exactly from its last checkpoint.
 
-    python zoo_scripts/grid_point.py --env Swimmer-v4 --variant exp-adaptive --seed 0 -n 50000 -f logs/grid
+    python -m zoo_scripts.grid_point --env Swimmer-v4 --variant exp-adaptive --seed 0 -n 50000 -f logs/grid
 
 The run is built by rl-zoo3's ``ExperimentManager`` from ``hyperparams/<algo>.yml`` plus the
 variant's arguments, in the fixed folder ``<folder>/<env>/<variant>/seed<seed>/<algo>/<env>_1``.
@@ -14,15 +14,13 @@ tensorboard run.
 import argparse
 import json
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from grid import VARIANTS, run_dir  # noqa: E402
+from zoo_scripts.grid import VARIANTS, run_dir
 
 
 class ExactCheckpoint(BaseCallback):
@@ -120,7 +118,9 @@ def main() -> None:
     remaining = args.n_timesteps - model.num_timesteps
     saver = ExactCheckpoint(checkpoint, args.checkpoint_freq)
     saver.last = model.num_timesteps
-    model.learn(remaining, callback=[*manager.callbacks, saver], reset_num_timesteps=not resuming, tb_log_name=spec["algo"].upper())
+    model.learn(
+        remaining, callback=[*manager.callbacks, saver], reset_num_timesteps=not resuming, tb_log_name=spec["algo"].upper()
+    )
     manager.save_trained_model(model)
 
 

@@ -50,7 +50,9 @@ def score_table(found: dict[str, dict[str, list[Path]]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def save_figure(fig: plt.Figure, ax: plt.Axes, ylabel: str, title: str, output: Path, xlabel: str | None = "env steps") -> None:
+def save_figure(
+    fig: plt.Figure, ax: plt.Axes, ylabel: str, title: str, output: Path, xlabel: str | None = "env steps"
+) -> None:
     """Label, lay out, write the PNG and free the figure."""
     if xlabel:
         ax.set_xlabel(xlabel)
@@ -109,7 +111,9 @@ def plot_critic_loss(env_id: str, variants: dict[str, list[Path]], max_steps: in
             continue
         length = min(len(steps) for steps, _ in curves)
         ax.plot(curves[0][0][:length], np.mean([values[:length] for _, values in curves], axis=0), label=variant)
-    save_figure(fig, ax, "train/critic_loss (mean over seeds)", f"{env_id}: critic loss over the first {max_steps:g} steps", output)
+    save_figure(
+        fig, ax, "train/critic_loss (mean over seeds)", f"{env_id}: critic loss over the first {max_steps:g} steps", output
+    )
 
 
 def main(argv: list[str] | None = None) -> None:

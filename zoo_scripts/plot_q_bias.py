@@ -4,13 +4,12 @@ Overestimation of every grid point's final model, per variant (the paper's claim
     python zoo_scripts/plot_q_bias.py -f logs/grid -o docs/results --episodes 5
 
 Loads each finished point's final model, rolls out its policy for ``--episodes`` episodes with
-:class:`sb3_dsac.evaluation.QBiasCallback` (``Q - G`` at every visited pair, in the critic's
+:class:`sb3_dsac.callbacks.QBiasCallback` (``Q - G`` at every visited pair, in the critic's
 reward-scaled units; positive = overestimation) and draws, per env, the mean over seeds of each
 variant's mean bias with the std over seeds. ``q_bias.md`` lists the numbers.
 """
 
 import argparse
-import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -22,14 +21,13 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.logger import configure
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from plot_grid import runs, save_figure  # noqa: E402
+from zoo_scripts.plot_grid import runs, save_figure
 
 
 def model_bias(run: Path, env_id: str, episodes: int, seed: int) -> float:
     from rl_zoo3.utils import ALGOS
 
-    from sb3_dsac.evaluation import QBiasCallback
+    from sb3_dsac.callbacks import QBiasCallback
     from sb3_dsac.zoo import register_rl_zoo3
 
     register_rl_zoo3()

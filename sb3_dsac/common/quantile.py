@@ -1,5 +1,6 @@
 """
-The quantile critic's formulas (Ma et al. 2020, DSAC; QR-DQN's quantile regression).
+The quantile critic (Ma et al. 2020, DSAC; QR-DQN's quantile regression): its formulas and its
+:class:`QuantileReturns` type.
 
 The quantile Huber loss (kappa = 1, midpoints ``tau_hat_j = (2j + 1) / 2N``, asymmetric weights
 ``|tau_hat_j - 1{u < 0}|``) is the formula of sb3-contrib's ``quantile_huber_loss`` with
@@ -10,9 +11,15 @@ slower than the Gaussian one here. :func:`quantile_huber_loss` computes the valu
 closed-form gradient in one pass; the tests check both against sb3-contrib's function.
 """
 
+from typing import ClassVar
+
 import torch as th
 
-__all__ = ["quantile_huber_loss", "quantile_td_targets"]
+from sb3_dsac.common.checks import is_non_negative_int, is_positive_int
+from sb3_dsac.common.distribution import ReturnDistribution, SoftTDTarget
+from sb3_dsac.common.risk import RiskMeasure
+
+__all__ = ["QuantileReturns", "quantile_huber_loss", "quantile_td_targets"]
 
 
 class _QuantileHuberLoss(th.autograd.Function):
@@ -51,13 +58,7 @@ def quantile_huber_loss(current_quantiles: th.Tensor, target_quantiles: th.Tenso
 
 
 def quantile_td_targets(
-    next_quantiles: th.Tensor,
-    next_log_prob: th.Tensor,
-    rewards: th.Tensor,
-    dones: th.Tensor,
-    discounts: th.Tensor | float,
-    ent_coef: th.Tensor,
-    top_quantiles_to_drop: int | None = None,
+    next_quantiles: th.Tensor, target: SoftTDTarget, top_quantiles_to_drop: int | None = None
 ) -> th.Tensor:
     """
     Target quantiles ``r + gamma (1 - d) (q'_j - alpha log pi(a'|s'))``.
@@ -67,11 +68,7 @@ def quantile_td_targets(
     ``top_quantiles_to_drop * n_critics`` dropped.
 
     :param next_quantiles: Target critics' quantiles at the next state, ``(batch, n_critics, N)``
-    :param next_log_prob: ``log pi(a'|s')``, ``(batch, 1)``
-    :param rewards: Rewards, already multiplied by the reward scale, ``(batch, 1)``
-    :param dones: Terminal flags, ``(batch, 1)``
-    :param discounts: ``gamma`` or per-transition discounts, ``(batch, 1)``
-    :param ent_coef: The entropy coefficient alpha
+    :param target: The shared parts of the soft TD target
     :param top_quantiles_to_drop: None for the twin minimum, else quantiles dropped per critic
     :return: ``(batch, 1, n_target_quantiles)``, broadcastable against ``(batch, n_critics, N)``
     """
@@ -81,5 +78,59 @@ def quantile_td_targets(
         batch, n_critics, n_quantiles = next_quantiles.shape
         pooled = th.sort(next_quantiles.reshape(batch, -1), dim=1).values
         pooled = pooled[:, : n_critics * (n_quantiles - top_quantiles_to_drop)]
-    targets = rewards + (1.0 - dones) * discounts * (pooled - ent_coef * next_log_prob)
-    return targets.unsqueeze(1)
+    return target.of(pooled).unsqueeze(1)
+
+
+class QuantileReturns(ReturnDistribution):
+    """
+    The quantile critic type: each critic outputs ``n_quantiles`` quantiles at the fixed levels
+    ``tau_hat_j = (2j + 1) / 2N``, trained with the quantile Huber loss.
+
+    :param n_quantiles: Quantiles per critic (>= 2)
+    :param top_quantiles_to_drop: None takes the per-quantile twin minimum in the target; an
+        integer k pools the critics' quantiles and drops the top k per critic (TQC), and the actor
+        then takes the mean over the critics, as TQC does
+    """
+
+    options: ClassVar[tuple[str, ...]] = ("n_quantiles", "top_quantiles_to_drop")
+
+    def __init__(self, n_quantiles: int = 25, top_quantiles_to_drop: int | None = None) -> None:
+        super().__init__()
+        if not is_positive_int(n_quantiles) or n_quantiles < 2:
+            raise ValueError(f"n_quantiles must be an integer >= 2, got {n_quantiles!r}")
+        if top_quantiles_to_drop is not None and not (
+            is_non_negative_int(top_quantiles_to_drop) and top_quantiles_to_drop < n_quantiles
+        ):
+            raise ValueError(
+                f"top_quantiles_to_drop must be None or an integer in [0, n_quantiles={n_quantiles}), "
+                f"got {top_quantiles_to_drop!r}"
+            )
+        self.n_quantiles = n_quantiles
+        self.top_quantiles_to_drop = top_quantiles_to_drop
+
+    @staticmethod
+    def output_dim(n_quantiles: int) -> int:
+        return n_quantiles
+
+    def moments(self, out: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Mean and population std across the quantiles."""
+        return out.mean(dim=-1), out.std(dim=-1, unbiased=False)
+
+    def loss(self, out: th.Tensor, next_out: th.Tensor, target: SoftTDTarget, std_bar: th.Tensor) -> th.Tensor:
+        with th.no_grad():
+            targets = quantile_td_targets(next_out, target, self.top_quantiles_to_drop)
+        return quantile_huber_loss(out, targets)
+
+    def risk_value(self, out: th.Tensor, risk: RiskMeasure) -> th.Tensor:
+        """The distorted expectation ``sum_j w_j q_j`` (the mean when neutral); ``mean_std``: mean - lambda std."""
+        if risk.kind == "neutral":
+            return out.mean(dim=-1)
+        if risk.kind == "mean_std":
+            mean, std = self.moments(out)
+            return mean + risk.std_coefficient * std
+        return out @ risk.quantile_weights(out.shape[-1]).to(out.device)
+
+    def policy_value(self, out: th.Tensor, risk: RiskMeasure) -> th.Tensor:
+        if self.top_quantiles_to_drop is not None:
+            return self.risk_value(out, risk).mean(dim=1, keepdim=True)
+        return super().policy_value(out, risk)

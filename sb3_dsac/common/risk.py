@@ -4,7 +4,9 @@ Risk-Sensitive Reinforcement Learning", https://arxiv.org/abs/2004.14547).
 
 The actor maximises a distorted expectation of each critic's return distribution instead of its
 mean. Distortions act on quantile levels as in IQN (Dabney et al. 2018): a measure maps a uniform
-level ``tau`` to ``beta(tau)`` and the value is ``E_tau[F^-1(beta(tau))]``.
+level ``tau`` to ``beta(tau)`` and the value is ``E_tau[F^-1(beta(tau))]``. This module parses a
+measure and gives its quantile weights and its Gaussian closed form; each critic type applies them
+(``risk_value`` of :mod:`sb3_dsac.common.gaussian` and :mod:`sb3_dsac.common.quantile`).
 
 | spec | beta(tau) | quantile critic | Gaussian critic (closed form) |
 |---|---|---|---|
@@ -83,24 +85,9 @@ class RiskMeasure:
             cdf = _normal_cdf(_normal_icdf(edges) - self.param)
         return (cdf[1:] - cdf[:-1]).float()
 
-    def quantile_value(self, quantiles: th.Tensor) -> th.Tensor:
-        """The risk value of each distribution given by sorted-level quantiles ``(..., N)`` -> ``(...)``."""
-        if self.kind == "mean_std":
-            return quantiles.mean(dim=-1) - self.param * quantiles.std(dim=-1, unbiased=False)
-        if self.kind == "neutral":
-            return quantiles.mean(dim=-1)
-        weights = self.quantile_weights(quantiles.shape[-1]).to(quantiles.device)
-        return quantiles @ weights
-
-    def gaussian_value(self, mean: th.Tensor, std: th.Tensor) -> th.Tensor:
-        """The risk value of ``N(mean, std^2)`` in closed form: ``mean + c * std``."""
-        if self.kind == "neutral":
-            return mean
-        return mean + self.gaussian_std_coefficient * std
-
     @property
-    def gaussian_std_coefficient(self) -> float:
-        """``c`` in ``mean + c std`` for a Gaussian return."""
+    def std_coefficient(self) -> float:
+        """``c`` in ``mean + c std``: the closed form of every measure for a Gaussian return, and ``mean_std``'s own."""
         if self.kind == "neutral":
             return 0.0
         if self.kind == "mean_std":

@@ -1,5 +1,6 @@
 """Network building blocks shared by the distributional critics."""
 
+import itertools
 import math
 
 import torch as th
@@ -84,7 +85,7 @@ class BatchedMLP(nn.Module):
         self.n_members = n_members
         sizes = [input_dim, *net_arch]
         layers: list[nn.Module] = []
-        for in_dim, out_dim in zip(sizes[:-1], sizes[1:], strict=True):
+        for in_dim, out_dim in itertools.pairwise(sizes):
             layers += [BatchedLinear(n_members, in_dim, out_dim), activation_fn()]
         layers.append(BatchedLinear(n_members, sizes[-1], output_dim))
         self.layers = nn.Sequential(*layers)

@@ -1,16 +1,15 @@
 """Distributional Soft Actor-Critic (DSAC-T) for Stable-Baselines3."""
 
-import math
-import warnings
+import inspect
 from collections import deque
 from collections.abc import Callable
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import CallbackList
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
@@ -18,18 +17,13 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples
 from stable_baselines3.common.utils import get_parameters_by_name
 
-from sb3_dsac.callbacks import BASE_PARAMS, CONTROLLERS, AlphaController, make_alpha_controller
+from sb3_dsac.callbacks import make_alpha_controller
 from sb3_dsac.common.checks import is_finite_number, is_non_negative_int, is_positive_int, is_positive_number
-from sb3_dsac.common.distributional import (
-    CLIP_BOUND_STDS,
-    clip_target_sample,
-    gaussian_critic_loss,
-    gaussian_td_targets,
-    update_running_std,
-)
-from sb3_dsac.common.quantile import quantile_huber_loss, quantile_td_targets
+from sb3_dsac.common.critic_types import CRITIC_TYPES, check_critic_type
+from sb3_dsac.common.distribution import ReturnDistribution, SoftTDTarget, update_running_std
+from sb3_dsac.common.entropy import EntropyCoefficient, initial_ent_coef
 from sb3_dsac.common.risk import RiskMeasure
-from sb3_dsac.dsac.policies import CnnPolicy, DSACActor, DSACPolicy, MlpPolicy, MultiInputPolicy, check_critic_type
+from sb3_dsac.dsac.policies import CnnPolicy, DSACActor, DSACPolicy, MlpPolicy, MultiInputPolicy
 
 SelfDSAC = TypeVar("SelfDSAC", bound="DSAC")
 
@@ -150,16 +144,17 @@ class DSAC(OffPolicyAlgorithm):
         optimize_memory_usage: bool = False,
         n_steps: int = 1,
         ent_coef: str | float = "auto",
-        ent_coef_learning_rate: float = 3e-4,
+        ent_coef_learning_rate: float | None = 3e-4,
         target_entropy: str | float = "auto",
         policy_delay: int = 2,
         reward_scale: float = 1.0,
         critic_type: str = "gaussian",
-        n_quantiles: int = 25,
+        n_quantiles: int | None = None,
         top_quantiles_to_drop: int | None = None,
         risk: str = "neutral",
         clip_bound: str | float = "adaptive",
-        tau_b: float = 0.005,
+        tau_b: float | None = None,
+        critic_loss: str = "dsac-t",
         alpha_controller: dict[str, Any] | None = None,
         update_stats_window: int = 10_000,
         check_inputs: bool = True,
@@ -173,6 +168,7 @@ class DSAC(OffPolicyAlgorithm):
         seed: int | None = None,
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
+        top_quantiles_to_drop_per_net: int | None = None,
     ):
         check_critic_type(critic_type)
         if isinstance(policy, type) and not issubclass(policy, DSACPolicy):
@@ -181,39 +177,55 @@ class DSAC(OffPolicyAlgorithm):
                 " (loading a file saved by another algorithm? load it with that algorithm's class)"
             )
         policy_kwargs = dict(policy_kwargs or {})
-        for name, value in (("critic_type", critic_type), ("n_quantiles", n_quantiles)):
-            if policy_kwargs.setdefault(name, value) != value:
-                raise ValueError(f"{name}={value!r} and policy_kwargs[{name!r}]={policy_kwargs[name]!r} disagree: pass {name} to DSAC only")
-        super().__init__(
-            policy,
-            env,
-            learning_rate,
-            buffer_size,
-            learning_starts,
-            batch_size,
-            tau,
-            gamma,
-            train_freq,
-            gradient_steps,
-            action_noise=action_noise,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            optimize_memory_usage=optimize_memory_usage,
-            n_steps=n_steps,
-            policy_kwargs=policy_kwargs,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            device=device,
-            seed=seed,
-            use_sde=use_sde,
-            sde_sample_freq=sde_sample_freq,
-            use_sde_at_warmup=use_sde_at_warmup,
-            support_multi_env=True,
+        # TQC's spellings: policy_kwargs=dict(n_quantiles=...) and top_quantiles_to_drop_per_net
+        n_quantiles = _agree("n_quantiles", n_quantiles, "policy_kwargs['n_quantiles']", policy_kwargs.get("n_quantiles"), 25)
+        top_quantiles_to_drop = _agree(
+            "top_quantiles_to_drop",
+            top_quantiles_to_drop,
+            "top_quantiles_to_drop_per_net",
+            top_quantiles_to_drop_per_net,
+            None,
         )
-        action_space = getattr(self, "action_space", None)  # absent while loading
-        if action_space is not None and not isinstance(action_space, spaces.Box):
-            raise TypeError(f"DSAC needs a continuous action space: env.action_space must be a gymnasium.spaces.Box, got {action_space}")
+        if policy_kwargs.setdefault("critic_type", critic_type) != critic_type:
+            raise ValueError(
+                f"critic_type={critic_type!r} and policy_kwargs['critic_type']={policy_kwargs['critic_type']!r} disagree"
+            )
+        policy_kwargs["n_quantiles"] = n_quantiles
+        try:
+            super().__init__(
+                policy,
+                env,
+                learning_rate,
+                buffer_size,
+                learning_starts,
+                batch_size,
+                tau,
+                gamma,
+                train_freq,
+                gradient_steps,
+                action_noise=action_noise,
+                replay_buffer_class=replay_buffer_class,
+                replay_buffer_kwargs=replay_buffer_kwargs,
+                optimize_memory_usage=optimize_memory_usage,
+                n_steps=n_steps,
+                policy_kwargs=policy_kwargs,
+                stats_window_size=stats_window_size,
+                tensorboard_log=tensorboard_log,
+                verbose=verbose,
+                device=device,
+                seed=seed,
+                use_sde=use_sde,
+                sde_sample_freq=sde_sample_freq,
+                use_sde_at_warmup=use_sde_at_warmup,
+                supported_action_spaces=(spaces.Box,),
+                support_multi_env=True,
+            )
+        except AssertionError as error:
+            if "action spaces" not in str(error):
+                raise
+            raise UnsupportedSpaceError(
+                f"DSAC needs a continuous action space: env.action_space must be a gymnasium.spaces.Box ({error})"
+            ) from None
         self.ent_coef = ent_coef
         self.ent_coef_learning_rate = ent_coef_learning_rate
         self.target_entropy = target_entropy
@@ -225,14 +237,18 @@ class DSAC(OffPolicyAlgorithm):
         self.risk = risk
         self.clip_bound = clip_bound
         self.tau_b = tau_b
+        self.critic_loss = critic_loss
         self.alpha_controller = alpha_controller
         self.update_stats_window = update_stats_window
         self.check_inputs = check_inputs
-        # True once set_ent_coef() took alpha over from the dual update; saved with the model
-        self.ent_coef_frozen = False
+        #: The state of the controller that drives alpha (see :mod:`sb3_dsac.callbacks`); saved with the model
+        self.alpha_controller_state: dict[str, Any] | None = None
         self.update_stats = UpdateStatistics(update_stats_window)
-        self.log_ent_coef: th.Tensor
-        self.ent_coef_optimizer: th.optim.Adam | None = None
+        #: alpha (:class:`~sb3_dsac.common.entropy.EntropyCoefficient`), built in ``_setup_model``
+        self.temperature: EntropyCoefficient
+        #: How this critic type is read, trained and valued, built in ``_setup_model``
+        self.returns: ReturnDistribution
+        #: Running mean ``sigma_bar`` of each critic's predicted std (DSAC-T); training state, saved
         self.return_std_bar: th.Tensor
 
         if _init_setup_model:
@@ -242,8 +258,9 @@ class DSAC(OffPolicyAlgorithm):
 
     def _check_arguments(self) -> None:
         """Raise a ``ValueError`` naming the first invalid argument and what is allowed."""
-        if not is_finite_number(self.tau) or not 0.0 < self.tau <= 1.0:
-            raise ValueError(f"tau must be in (0, 1], got {self.tau!r}")
+        # tau = 0 freezes the target critics, as SAC allows
+        if not is_finite_number(self.tau) or not 0.0 <= self.tau <= 1.0:
+            raise ValueError(f"tau must be in [0, 1], got {self.tau!r}")
         if not is_finite_number(self.gamma) or not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"gamma must be in [0, 1], got {self.gamma!r}")
         if not is_positive_int(self.batch_size):
@@ -252,40 +269,52 @@ class DSAC(OffPolicyAlgorithm):
             raise ValueError(f"buffer_size must be an integer >= 1, got {self.buffer_size!r}")
         if not is_non_negative_int(self.learning_starts):
             raise ValueError(f"learning_starts must be an integer >= 0, got {self.learning_starts!r}")
-        if not (is_positive_int(self.gradient_steps) or self.gradient_steps == -1):
-            raise ValueError(f"gradient_steps must be an integer >= 1, or -1 (as many as env steps collected), got {self.gradient_steps!r}")
+        # 0: collect without training, as SB3 allows
+        if not (is_non_negative_int(self.gradient_steps) or self.gradient_steps == -1):
+            raise ValueError(
+                f"gradient_steps must be an integer >= 0, or -1 (as many as env steps collected), got {self.gradient_steps!r}"
+            )
         # 0 is allowed: rl-zoo3's enjoy loads models with learning_rate=0
         if not callable(self.learning_rate) and not (is_finite_number(self.learning_rate) and self.learning_rate >= 0):
             raise ValueError(f"learning_rate must be a float >= 0 or a schedule, got {self.learning_rate!r}")
-        if _initial_ent_coef(self.ent_coef) is None:
+        if initial_ent_coef(self.ent_coef) is None:
             raise ValueError(f"ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>', got {self.ent_coef!r}")
-        if not is_positive_number(self.ent_coef_learning_rate):
-            raise ValueError(f"ent_coef_learning_rate must be > 0, got {self.ent_coef_learning_rate!r}")
-        if self.target_entropy != "auto" and not is_finite_number(self.target_entropy):
-            raise ValueError(f"target_entropy must be 'auto' or a float, got {self.target_entropy!r}")
+        if self.ent_coef_learning_rate is not None and not is_positive_number(self.ent_coef_learning_rate):
+            raise ValueError(
+                f"ent_coef_learning_rate must be None (= learning_rate) or a float > 0, got {self.ent_coef_learning_rate!r}"
+            )
+        if self.target_entropy not in TARGET_ENTROPIES and not is_finite_number(self.target_entropy):
+            raise ValueError(f"target_entropy must be one of {TARGET_ENTROPIES} or a float, got {self.target_entropy!r}")
         if not is_positive_int(self.policy_delay):
             raise ValueError(f"policy_delay must be an integer >= 1, got {self.policy_delay!r}")
         if not is_positive_number(self.reward_scale):
             raise ValueError(f"reward_scale must be a finite float > 0, got {self.reward_scale!r}")
         if self.clip_bound != "adaptive" and not is_positive_number(self.clip_bound):
             raise ValueError(f"clip_bound must be 'adaptive' or a float > 0, got {self.clip_bound!r}")
-        if not is_finite_number(self.tau_b) or not 0.0 < self.tau_b <= 1.0:
-            raise ValueError(f"tau_b must be in (0, 1], got {self.tau_b!r}")
-        if self.top_quantiles_to_drop is not None:
-            if self.critic_type != "quantile":
-                raise ValueError("top_quantiles_to_drop needs critic_type='quantile'; the Gaussian critic takes the twin minimum")
-            if isinstance(self.top_quantiles_to_drop, bool) or not isinstance(self.top_quantiles_to_drop, int | np.integer):
-                raise ValueError(f"top_quantiles_to_drop must be None or an integer in [0, n_quantiles), got {self.top_quantiles_to_drop!r}")
-            if not 0 <= self.top_quantiles_to_drop < self.n_quantiles:
-                raise ValueError(
-                    f"top_quantiles_to_drop must be None or an integer in [0, n_quantiles={self.n_quantiles}), "
-                    f"got {self.top_quantiles_to_drop!r}"
-                )
+        if self.tau_b is not None and (not is_finite_number(self.tau_b) or not 0.0 < self.tau_b <= 1.0):
+            raise ValueError(f"tau_b must be None (= tau) or in (0, 1], got {self.tau_b!r}")
+        # The critic type checks its own options and refuses another type's
+        self.returns = CRITIC_TYPES[self.critic_type](**self._critic_type_options())
         self.risk_measure = RiskMeasure.parse(self.risk)
         if self.alpha_controller is not None:
             make_alpha_controller(self.alpha_controller)  # raises naming what is wrong
         if not is_positive_int(self.update_stats_window):
             raise ValueError(f"update_stats_window must be an integer >= 1, got {self.update_stats_window!r}")
+
+    def _critic_type_options(self) -> dict[str, Any]:
+        """
+        The arguments of this critic type (its :attr:`~ReturnDistribution.options`); a ``ValueError``
+        for an option of another type that is not at its default.
+        """
+        own = CRITIC_TYPES[self.critic_type]
+        for name, other in CRITIC_TYPES.items():
+            for option in set(other.options) - set(own.options):
+                default = inspect.signature(other.__init__).parameters[option].default
+                if getattr(self, option) != default:
+                    raise ValueError(
+                        f"{option}={getattr(self, option)!r} needs critic_type={name!r} (this model's is {self.critic_type!r})"
+                    )
+        return {option: getattr(self, option) for option in own.options}
 
     def _setup_model(self) -> None:
         # Again here: DSAC.load(path, **kwargs) and rl-zoo3's --trained-agent set arguments after __init__
@@ -305,59 +334,63 @@ class DSAC(OffPolicyAlgorithm):
         self._critic_parameters = list(self.critic.parameters())
         self._critic_target_parameters = list(self.critic_target.parameters())
 
-        if self.target_entropy == "auto":
-            self.target_entropy = -float(np.prod(self.action_space.shape))  # type: ignore[union-attr]
-        self.target_entropy = float(self.target_entropy)
-        self._setup_ent_coef()
+        self.target_entropy = self._resolve_target_entropy()
+        alpha_lr = self.lr_schedule(1) if self.ent_coef_learning_rate is None else self.ent_coef_learning_rate
+        self.temperature = EntropyCoefficient(self.ent_coef, self.target_entropy, alpha_lr, self.device)
+        # Files of version 0.1.0 kept the flag as a plain attribute; newer ones as the tensor temperature.frozen_flag
+        if self.__dict__.pop("ent_coef_frozen", False):
+            self.temperature.frozen_flag.fill_(True)
         # Negative: not initialised yet, the first batch sets it (DSAC-T)
         self.return_std_bar = th.full((self.critic.n_critics,), -1.0, device=self.device)
 
-    def _setup_ent_coef(self) -> None:
-        """The entropy coefficient is always ``exp(log_ent_coef)``; it has an optimiser when learned."""
-        init_value = _initial_ent_coef(self.ent_coef)
-        assert init_value is not None
-        self.log_ent_coef = th.full((1,), math.log(init_value), device=self.device)
-        if isinstance(self.ent_coef, str):
-            self.log_ent_coef.requires_grad_(True)
-            self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.ent_coef_learning_rate)
-        else:
-            self.ent_coef_optimizer = None
+    def _resolve_target_entropy(self) -> float:
+        """
+        ``"auto"``: ``-dim(A)`` in SB3's squashed [-1, 1] action units (SB3 SAC). ``"reference"``:
+        the DSAC-T reference's ``-dim(A)`` measured in the environment's action units, which in
+        squashed units is ``-dim(A) - sum log((high - low) / 2)`` (the same where the bounds are +-1).
+        """
+        action_space: spaces.Box = self.action_space  # type: ignore[assignment]
+        if self.target_entropy == "auto":
+            return -float(np.prod(action_space.shape))
+        if self.target_entropy == "reference":
+            half_widths = (action_space.high.astype(np.float64) - action_space.low.astype(np.float64)) / 2.0
+            return -float(np.prod(action_space.shape)) - float(np.log(half_widths).sum())
+        return float(self.target_entropy)
 
     def _create_aliases(self) -> None:
         self.actor = self.policy.actor
         self.critic = self.policy.critic
         self.critic_target = self.policy.critic_target
 
-    # --- The alpha API for controllers -------------------------------------------------------
+    # --- alpha: one object, :attr:`temperature`; SB3 SAC's names and the names of saved files as views ---
+
+    @property
+    def log_ent_coef(self) -> th.Tensor:
+        """``log(alpha)`` (SB3 SAC's attribute), a view of :attr:`temperature`."""
+        return self.temperature.log_ent_coef
+
+    @property
+    def ent_coef_optimizer(self) -> th.optim.Adam | None:
+        """The optimiser of the learned alpha (SB3 SAC's attribute), a view of :attr:`temperature`."""
+        return self.temperature.optimizer
 
     @property
     def ent_coef_value(self) -> float:
         """The entropy coefficient alpha that the next update uses."""
-        return float(self.log_ent_coef.detach().exp().item())
+        return self.temperature.value
 
     @property
     def learns_ent_coef(self) -> bool:
         """Whether the dual (target-entropy) update is driving alpha."""
-        return self.ent_coef_optimizer is not None and not self.ent_coef_frozen
+        return self.temperature.learns
 
     def set_ent_coef(self, value: float) -> None:
-        """
-        Set alpha from outside (for example from a controller callback) and switch the dual
-        temperature update off. The tensor is filled in place, so its optimiser and saving stay valid.
-
-        :param value: The new entropy coefficient, a finite float > 0
-        """
-        if not is_positive_number(value):
-            raise ValueError(f"ent_coef value must be a finite float > 0, got {value!r}")
-        with th.no_grad():
-            self.log_ent_coef.fill_(math.log(float(value)))
-        self.ent_coef_frozen = True
+        """Set alpha from outside (a controller) and switch the dual update off; see :meth:`EntropyCoefficient.set`."""
+        self.temperature.set(value)
 
     def unfreeze_ent_coef(self) -> None:
-        """Let the dual (target-entropy) update drive alpha again, from its current value (``ent_coef="auto"`` only)."""
-        if self.ent_coef_optimizer is None:
-            raise ValueError(f"ent_coef={self.ent_coef!r} is fixed: only a model built with ent_coef='auto' learns alpha")
-        self.ent_coef_frozen = False
+        """Let the dual (target-entropy) update drive alpha again (``ent_coef="auto"`` only)."""
+        self.temperature.unfreeze()
 
     # --- The update ----------------------------------------------------------------------------
 
@@ -365,20 +398,23 @@ class DSAC(OffPolicyAlgorithm):
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
 
-        critic_stats: list[th.Tensor] = []
-        actor_stats: list[th.Tensor] = []
+        critic_stats: list[CriticStats] = []
+        actor_stats: list[ActorStats] = []
         for _ in range(gradient_steps):
             self._n_updates += 1
             replay_data = self._as_float32(self.replay_buffer.sample(batch_size, env=self._vec_normalize_env))  # type: ignore[union-attr]
             if self.use_sde:
                 self.actor.reset_noise()
-            ent_coef = self.log_ent_coef.detach().exp()
+            ent_coef = self.temperature.tensor()
             critic_stats.append(self._critic_step(replay_data, ent_coef))
             if self._n_updates % self.policy_delay == 0:
                 actor_stats.append(self._actor_step(replay_data.observations, ent_coef))
                 self._update_target()
 
-        self._record_stats(th.stack(critic_stats).cpu().numpy(), th.stack(actor_stats).cpu().numpy() if actor_stats else None)
+        self._record_stats(
+            th.stack([th.stack(stats) for stats in critic_stats]).cpu().numpy(),
+            th.stack([th.stack(stats) for stats in actor_stats]).cpu().numpy() if actor_stats else None,
+        )
 
     def _as_float32(self, replay_data: ReplayBufferSamples) -> ReplayBufferSamples:
         """
@@ -391,105 +427,40 @@ class DSAC(OffPolicyAlgorithm):
             observations=replay_data.observations.float(), next_observations=replay_data.next_observations.float()
         )
 
-    def _critic_step(self, replay_data: ReplayBufferSamples, ent_coef: th.Tensor) -> th.Tensor:
-        """
-        One gradient step of the critics; everything but the loss is shared by both critic types.
-
-        :return: ``[critic_loss, return_variance, return_std, q_mean, ent_coef]`` as a tensor (no host sync)
-        """
+    def _critic_step(self, replay_data: ReplayBufferSamples, ent_coef: th.Tensor) -> "CriticStats":
+        """One gradient step of the critics; the critic type gives the loss, everything else is shared."""
         discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
-        rewards = self.reward_scale * replay_data.rewards
         with th.no_grad():
             next_actions, next_log_prob = self.actor.action_log_prob(replay_data.next_observations)
-            next_dist = self.critic_target(replay_data.next_observations, next_actions)
-        dist = self.critic(replay_data.observations, replay_data.actions)
-        loss_fn = self._quantile_loss if self.critic_type == "quantile" else self._gaussian_loss
-        critic_loss = loss_fn(dist, next_dist, next_log_prob.reshape(-1, 1), rewards, replay_data.dones, discounts, ent_coef)
+            next_out = self.critic_target(replay_data.next_observations, next_actions)
+            target = SoftTDTarget(
+                rewards=self.reward_scale * replay_data.rewards,
+                not_done_discount=(1.0 - replay_data.dones) * discounts,
+                entropy_term=ent_coef * next_log_prob.reshape(-1, 1),
+            )
+        out = self.critic(replay_data.observations, replay_data.actions)
+        with th.no_grad():
+            mean, std = (moment.detach() for moment in self.returns.moments(out))  # the Gaussian's are views of out
+            tau_b = self.tau if self.tau_b is None else self.tau_b
+            self.return_std_bar.copy_(update_running_std(self.return_std_bar, std, tau_b))
+        critic_loss = self.returns.loss(out, next_out, target, self.return_std_bar)
 
         self.critic.optimizer.zero_grad()
         critic_loss.backward()
         self.critic.optimizer.step()
+        return CriticStats(critic_loss.detach(), std.square().mean(), std.mean(), mean.mean(), ent_coef[0])
 
-        with th.no_grad():
-            mean, std = self._moments(dist)
-            return th.stack([critic_loss.detach(), std.square().mean(), std.mean(), mean.mean(), ent_coef[0]])
-
-    def _gaussian_loss(
-        self,
-        dist: tuple[th.Tensor, th.Tensor],
-        next_dist: tuple[th.Tensor, th.Tensor],
-        next_log_prob: th.Tensor,
-        rewards: th.Tensor,
-        dones: th.Tensor,
-        discounts: th.Tensor | float,
-        ent_coef: th.Tensor,
-    ) -> th.Tensor:
-        """DSAC-T's critic loss (SPEC section 2); updates the running std ``sigma_bar`` first."""
-        mean, std = dist
-        with th.no_grad():
-            target_mean, target_sample = gaussian_td_targets(*next_dist, next_log_prob, rewards, dones, discounts, ent_coef)
-            self.return_std_bar.copy_(update_running_std(self.return_std_bar, std, self.tau_b))
-            bound = CLIP_BOUND_STDS * self.return_std_bar if self.clip_bound == "adaptive" else float(self.clip_bound)
-            target_clipped = clip_target_sample(target_sample, mean.detach(), bound)
-        return gaussian_critic_loss(mean, std, target_mean, target_clipped, self.return_std_bar)
-
-    def _quantile_loss(
-        self,
-        quantiles: th.Tensor,
-        next_quantiles: th.Tensor,
-        next_log_prob: th.Tensor,
-        rewards: th.Tensor,
-        dones: th.Tensor,
-        discounts: th.Tensor | float,
-        ent_coef: th.Tensor,
-    ) -> th.Tensor:
-        """Quantile Huber loss of every critic against the shared target quantiles (SPEC section 3)."""
-        with th.no_grad():
-            targets = quantile_td_targets(
-                next_quantiles, next_log_prob, rewards, dones, discounts, ent_coef, self.top_quantiles_to_drop
-            )
-        return quantile_huber_loss(quantiles, targets)
-
-    def _moments(self, dist: Any) -> tuple[th.Tensor, th.Tensor]:
-        """Mean and standard deviation of each predicted return distribution, each ``(batch, n_critics)``."""
-        if self.critic_type == "quantile":
-            return dist.mean(dim=-1), dist.std(dim=-1, unbiased=False)
-        return dist
-
-    def _policy_value(self, dist: Any) -> th.Tensor:
-        """The value the actor maximises: the risk measure of each critic, then the twin minimum
-        (the mean over critics with TQC's truncation, as TQC does), ``(batch, 1)``."""
-        if self.critic_type == "quantile":
-            values = self.risk_measure.quantile_value(dist)
-        else:
-            values = self.risk_measure.gaussian_value(*dist)
-        if self.top_quantiles_to_drop is not None:
-            return values.mean(dim=1, keepdim=True)
-        return values.min(dim=1, keepdim=True).values
-
-    def _actor_step(self, observations: th.Tensor, ent_coef: th.Tensor) -> th.Tensor:
-        """
-        One gradient step of the actor ``mean(alpha log pi - value)`` and, when learned, of alpha.
-
-        :return: ``[actor_loss, ent_coef_loss]`` (0 when alpha is not learned)
-        """
+    def _actor_step(self, observations: th.Tensor, ent_coef: th.Tensor) -> "ActorStats":
+        """One gradient step of the actor ``mean(alpha log pi - value)``, then the temperature's own step."""
         actions_pi, log_prob = self.actor.action_log_prob(observations)
         log_prob = log_prob.reshape(-1, 1)
-        actor_loss = (ent_coef * log_prob - self._policy_value(self.critic(observations, actions_pi))).mean()
+        value = self.returns.policy_value(self.critic(observations, actions_pi), self.risk_measure)
+        actor_loss = (ent_coef * log_prob - value).mean()
         self.actor.optimizer.zero_grad()
         # Only the actor's gradients: the critic weights get none from this loss
         actor_loss.backward(inputs=self._actor_parameters)
         self.actor.optimizer.step()
-
-        if self.learns_ent_coef:
-            assert self.ent_coef_optimizer is not None
-            ent_coef_loss = -(self.log_ent_coef * (log_prob.detach() + self.target_entropy)).mean()
-            self.ent_coef_optimizer.zero_grad()
-            ent_coef_loss.backward()
-            self.ent_coef_optimizer.step()
-        else:
-            ent_coef_loss = th.zeros((), device=self.device)
-        return th.stack([actor_loss.detach(), ent_coef_loss.detach()])
+        return ActorStats(actor_loss.detach(), self.temperature.update(log_prob))
 
     def _update_target(self) -> None:
         """Polyak update of the target critics: ``target <- (1 - tau) target + tau online``."""
@@ -500,22 +471,23 @@ class DSAC(OffPolicyAlgorithm):
 
     def _record_stats(self, critic_stats: np.ndarray, actor_stats: np.ndarray | None) -> None:
         """Check, log the means over this ``train()`` call and extend :attr:`update_stats` (one host sync)."""
-        self._check_finite(critic_stats, CRITIC_STATS, first_update=self._n_updates - len(critic_stats) + 1, every=1)
+        self._check_finite(critic_stats, CriticStats._fields, first_update=self._n_updates - len(critic_stats) + 1, every=1)
         if actor_stats is not None:
             first_actor_update = self._n_updates - len(critic_stats) + 1
             first_actor_update += (-first_actor_update) % self.policy_delay
-            self._check_finite(actor_stats, ACTOR_STATS, first_update=first_actor_update, every=self.policy_delay)
-        critic_loss, return_var, return_std, q_mean, ent_coef = critic_stats.T
-        self.update_stats.critic_loss.extend(critic_loss.tolist())
-        self.update_stats.return_variance.extend(return_var.tolist())
+            self._check_finite(actor_stats, ActorStats._fields, first_update=first_actor_update, every=self.policy_delay)
+        stats = CriticStats(*critic_stats.T)
+        self.update_stats.critic_loss.extend(stats.critic_loss.tolist())
+        self.update_stats.return_variance.extend(stats.return_variance.tolist())
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/ent_coef", float(np.mean(ent_coef)))
-        self.logger.record("train/critic_loss", float(np.mean(critic_loss)))
-        self.logger.record("train/return_std", float(np.mean(return_std)))
-        self.logger.record("train/q_mean", float(np.mean(q_mean)))
+        self.logger.record("train/ent_coef", float(np.mean(stats.ent_coef)))
+        self.logger.record("train/critic_loss", float(np.mean(stats.critic_loss)))
+        self.logger.record("train/return_std", float(np.mean(stats.return_std)))
+        self.logger.record("train/q_mean", float(np.mean(stats.q_mean)))
+        self.logger.record("train/target_entropy", self.temperature.target_entropy)
         if actor_stats is not None:
             self.logger.record("train/actor_loss", float(np.mean(actor_stats[:, 0])))
-            if self.learns_ent_coef:
+            if self.temperature.learns:
                 self.logger.record("train/ent_coef_loss", float(np.mean(actor_stats[:, 1])))
 
     def _check_finite(self, stats: np.ndarray, names: tuple[str, ...], first_update: int, every: int) -> None:
@@ -546,39 +518,30 @@ class DSAC(OffPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfDSAC:
+        controller = self._make_alpha_controller()
+        if controller is not None:
+            callback = [*_as_list(callback), controller]
         return super().learn(
             total_timesteps=total_timesteps,
-            callback=self._with_alpha_controller(callback),
+            callback=callback,
             log_interval=log_interval,
             tb_log_name=tb_log_name,
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )
 
-    def _with_alpha_controller(self, callback: MaybeCallback) -> MaybeCallback:
-        """
-        Attach the ``alpha_controller`` of this model. It is the run's controller: an
-        :class:`~sb3_dsac.callbacks.AlphaController` passed as a callback (for example a YAML
-        ``callback:`` of rl-zoo3, rebuilt with fixed arguments for every Optuna trial) is replaced
-        by it, with a warning. The replaced controller's settings that ``alpha_controller`` does
-        not give (signal, window, epoch, initial alpha, clamps; and its rule's own arguments when
-        the kind is the same) carry over, so a sampled ``beta`` and band tune the YAML's controller.
-        """
-        if self.alpha_controller is None:
-            return callback
-        callbacks = [] if callback is None else list(callback) if isinstance(callback, list) else [callback]
-        replaced: list[AlphaController] = []
-        kept = [cb for cb in (_without_controllers(cb, replaced) for cb in callbacks) if cb is not None]
-        spec = dict(self.alpha_controller)
-        if replaced:
-            warnings.warn(
-                f"alpha_controller={self.alpha_controller!r} replaces the {type(replaced[0]).__name__} callback passed to learn()",
-                stacklevel=3,
+    def _make_alpha_controller(self) -> BaseCallback | None:
+        """The controller of the ``alpha_controller`` argument, attached to every :meth:`learn`."""
+        return None if self.alpha_controller is None else make_alpha_controller(self.alpha_controller)
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        drivers = [type(cb).__name__ for cb in _flatten(callback) if getattr(cb, "drives_alpha", False)]
+        if len(drivers) > 1:
+            raise ValueError(
+                f"two alpha controllers would drive alpha in one run ({', '.join(drivers)}): pass one, either as a callback "
+                "or as the alpha_controller argument"
             )
-            same_kind = CONTROLLERS[spec["kind"]] is type(replaced[0])
-            inherited = {k: v for k, v in replaced[0].config.items() if k in BASE_PARAMS or same_kind}
-            spec = {**inherited, **spec}
-        return [*kept, make_alpha_controller(spec)]
+        return super()._init_callback(callback, progress_bar)
 
     def _excluded_save_params(self) -> list[str]:
         return [
@@ -586,6 +549,8 @@ class DSAC(OffPolicyAlgorithm):
             "actor",
             "critic",
             "critic_target",
+            "temperature",
+            "returns",
             "_cast_observations",
             "_actor_parameters",
             "_critic_parameters",
@@ -595,10 +560,34 @@ class DSAC(OffPolicyAlgorithm):
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        # The names of version 0.1.0 files, so that they load
         state_dicts = ["policy", "actor.optimizer", "critic.optimizer"]
         if self.ent_coef_optimizer is not None:
             state_dicts.append("ent_coef_optimizer")
-        return state_dicts, ["log_ent_coef", "return_std_bar"]
+        return state_dicts, ["log_ent_coef", "return_std_bar", "temperature.frozen_flag"]
+
+
+class CriticStats(NamedTuple):
+    """What one critic step reports (detached tensors; one host sync per ``train()``)."""
+
+    critic_loss: th.Tensor
+    #: Batch mean of the predicted return variance (mean over the critics)
+    return_variance: th.Tensor
+    return_std: th.Tensor
+    q_mean: th.Tensor
+    ent_coef: th.Tensor
+
+
+class ActorStats(NamedTuple):
+    """What one actor step reports."""
+
+    actor_loss: th.Tensor
+    #: 0 when alpha is not learned
+    ent_coef_loss: th.Tensor
+
+
+#: Names ``target_entropy`` takes besides a float (see :meth:`DSAC._resolve_target_entropy`).
+TARGET_ENTROPIES = ("auto", "reference")
 
 
 class NonFiniteError(FloatingPointError, ValueError):
@@ -606,9 +595,28 @@ class NonFiniteError(FloatingPointError, ValueError):
     Optuna objective prunes a diverging trial instead of stopping the study."""
 
 
-#: The per-update quantities of ``_critic_step`` and ``_actor_step``, in their order.
-CRITIC_STATS = ("critic_loss", "return_variance", "return_std", "q_mean", "ent_coef")
-ACTOR_STATS = ("actor_loss", "ent_coef_loss")
+class UnsupportedSpaceError(AssertionError, TypeError):
+    """An action space DSAC cannot act in. An ``AssertionError`` as SB3 signals an unsupported space
+    (``supported_action_spaces``), and a ``TypeError``, as DSAC raised it before."""
+
+
+def _agree(name: str, value: Any, other_name: str, other: Any, default: Any) -> Any:
+    """One setting that two spellings can give: either, both if equal, else the default."""
+    if value is not None and other is not None and value != other:
+        raise ValueError(f"{name}={value!r} and {other_name}={other!r} disagree: give one")
+    return value if value is not None else other if other is not None else default
+
+
+def _as_list(callback: MaybeCallback) -> list[Any]:
+    return [] if callback is None else list(callback) if isinstance(callback, list) else [callback]
+
+
+def _flatten(callback: Any) -> list[Any]:
+    """Every callback of a callback, a list or a ``CallbackList``, nested ones included."""
+    found = []
+    for cb in _as_list(callback):
+        found += _flatten(cb.callbacks) if hasattr(cb, "callbacks") and isinstance(cb.callbacks, list) else [cb]
+    return found
 
 
 def _check_finite_input(name: str, value: Any, step: int) -> None:
@@ -622,30 +630,3 @@ def _check_finite_input(name: str, value: Any, step: int) -> None:
                 f"DSAC: the environment returned a non-finite {name}{where} at env step {step}: {array.ravel()[:8]}; "
                 "fix or wrap the environment (e.g. VecCheckNan), or pass check_inputs=False to store it anyway"
             )
-
-
-def _without_controllers(callback: Any, removed: list[AlphaController]) -> Any:
-    """``callback`` without its AlphaController parts (None if nothing is left); those go to ``removed``."""
-    if isinstance(callback, AlphaController):
-        removed.append(callback)
-        return None
-    if isinstance(callback, CallbackList):
-        kept = [cb for cb in (_without_controllers(cb, removed) for cb in callback.callbacks) if cb is not None]
-        if len(kept) == len(callback.callbacks) and all(a is b for a, b in zip(kept, callback.callbacks, strict=True)):
-            return callback
-        return CallbackList(kept) if kept else None
-    return callback
-
-
-def _initial_ent_coef(ent_coef: Any) -> float | None:
-    """The initial alpha of an ``ent_coef`` argument (a float, "auto" or "auto_<x>"), None if invalid."""
-    if isinstance(ent_coef, str):
-        if ent_coef == "auto":
-            return 1.0
-        prefix, _, init = ent_coef.partition("_")
-        try:
-            value = float(init)
-        except ValueError:
-            return None
-        return value if prefix == "auto" and math.isfinite(value) and value > 0 else None
-    return float(ent_coef) if is_positive_number(ent_coef) else None

@@ -1,8 +1,7 @@
 """Networks of DSAC: SB3's tanh-Gaussian actor and batched distributional twin critics."""
 
-from typing import Any
-
 import math
+from typing import Any
 
 import torch as th
 from gymnasium import spaces
@@ -12,24 +11,15 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Combine
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.sac.policies import Actor, SACPolicy
 from torch import nn
-from torch.nn import functional as F
 
 from sb3_dsac.common.checks import is_positive_int
+from sb3_dsac.common.critic_types import check_critic_type
 from sb3_dsac.common.torch_layers import BatchedMLP
 
-#: Critic types a policy can build.
-CRITIC_TYPES = ("gaussian", "quantile")
 #: DSAC-T's networks (DSAC-v2 / GOPS MuJoCo scripts): 3 hidden layers of 256 units, GELU.
 DEFAULT_NET_ARCH = [256, 256, 256]
 #: Optimisers that get ``fused=True`` when no ``optimizer_kwargs`` are given.
 FUSED_OPTIMIZERS = (th.optim.Adam, th.optim.AdamW)
-
-
-def check_critic_type(critic_type: str) -> str:
-    """Return ``critic_type`` if it is known, else raise naming the allowed values."""
-    if critic_type not in CRITIC_TYPES:
-        raise ValueError(f"critic_type must be one of {CRITIC_TYPES}, got {critic_type!r}")
-    return critic_type
 
 
 class DSACActor(Actor):
@@ -51,20 +41,26 @@ class DSACActor(Actor):
         mean_actions, log_std, _ = self.get_action_dist_params(obs)
         noise = th.randn_like(mean_actions)
         actions = th.tanh(mean_actions + log_std.exp() * noise)
-        log_prob = -0.5 * noise.square() - log_std - 0.5 * math.log(2 * math.pi) - th.log(1 - actions.square() + self.SQUASH_EPS)
+        log_prob = (
+            -0.5 * noise.square() - log_std - 0.5 * math.log(2 * math.pi) - th.log(1 - actions.square() + self.SQUASH_EPS)
+        )
         return actions, log_prob.sum(dim=1)
 
 
 class DistributionalCritic(BaseModel):
     """
-    Base of the distributional twin critics: all critics live in one
-    :class:`~sb3_dsac.common.torch_layers.BatchedMLP` that reads ``(features(s), a)``.
+    The distributional twin critics: all critics live in one
+    :class:`~sb3_dsac.common.torch_layers.BatchedMLP` that reads ``(features(s), a)`` and returns
+    one tensor ``(batch, n_critics, output_dim)``, whatever the critic type; the type's
+    :class:`~sb3_dsac.common.distribution.ReturnDistribution` reads it (for instance
+    ``(mu, softplus^-1 sigma)`` for the Gaussian critic, ``N`` quantiles for the quantile critic).
 
     :param observation_space: Observation space
     :param action_space: Action space
     :param net_arch: Hidden layer sizes of each critic
     :param features_extractor: Network to extract features
     :param features_dim: Number of features
+    :param output_dim: Outputs of each critic
     :param activation_fn: Activation function
     :param normalize_images: Whether to divide images by 255
     :param n_critics: Number of critics (2: twin critics)
@@ -73,8 +69,6 @@ class DistributionalCritic(BaseModel):
     """
 
     features_extractor: BaseFeaturesExtractor
-    #: Outputs of each critic's network
-    output_dim: int
 
     def __init__(
         self,
@@ -83,59 +77,27 @@ class DistributionalCritic(BaseModel):
         net_arch: list[int],
         features_extractor: BaseFeaturesExtractor,
         features_dim: int,
+        output_dim: int,
         activation_fn: type[nn.Module] = nn.GELU,
         normalize_images: bool = True,
         n_critics: int = 2,
         share_features_extractor: bool = False,
     ):
-        super().__init__(observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images)
+        super().__init__(
+            observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
+        )
         self.n_critics = n_critics
+        self.output_dim = output_dim
         self.share_features_extractor = share_features_extractor
-        self.q_net = BatchedMLP(n_critics, features_dim + get_action_dim(action_space), self.output_dim, net_arch, activation_fn)
-
-    def _raw_forward(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
-        """``(batch, n_critics, output_dim)``"""
-        with th.set_grad_enabled(not self.share_features_extractor):
-            features = self.extract_features(obs, self.features_extractor)
-        return self.q_net(features, actions)
-
-
-class GaussianCritic(DistributionalCritic):
-    """
-    Twin Gaussian return distributions ``Z_i(s, a) = N(mu_i, sigma_i^2)`` (DSAC-T): each critic
-    outputs ``(mu, raw)`` and ``sigma = softplus(raw)`` as in the DSAC-T reference.
-    Arguments as :class:`DistributionalCritic`.
-    """
-
-    output_dim = 2
-
-    def forward(self, obs: PyTorchObs, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """
-        :return: ``(mean, std)`` of each critic, each shaped ``(batch, n_critics)``
-        """
-        out = self._raw_forward(obs, actions)
-        return out[..., 0], F.softplus(out[..., 1])
-
-
-class QuantileCritic(DistributionalCritic):
-    """
-    Twin quantile return distributions (Ma et al. 2020): each critic outputs ``n_quantiles``
-    quantiles at the fixed levels ``tau_hat_j = (2j + 1) / 2N``.
-
-    :param n_quantiles: Quantiles per critic
-    :param kwargs: As :class:`DistributionalCritic`
-    """
-
-    def __init__(self, *args: Any, n_quantiles: int = 25, **kwargs: Any):
-        self.output_dim = n_quantiles
-        super().__init__(*args, **kwargs)
-        self.n_quantiles = n_quantiles
+        self.q_net = BatchedMLP(n_critics, features_dim + get_action_dim(action_space), output_dim, net_arch, activation_fn)
 
     def forward(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
         """
-        :return: Quantiles ``(batch, n_critics, n_quantiles)``
+        :return: ``(batch, n_critics, output_dim)``
         """
-        return self._raw_forward(obs, actions)
+        with th.set_grad_enabled(not self.share_features_extractor):
+            features = self.extract_features(obs, self.features_extractor)
+        return self.q_net(features, actions)
 
 
 class DSACPolicy(SACPolicy):
@@ -175,7 +137,8 @@ class DSACPolicy(SACPolicy):
         **kwargs: Any,
     ):
         # Set before SACPolicy.__init__, which builds the critics through make_critic()
-        self.critic_type = check_critic_type(critic_type)
+        check_critic_type(critic_type)
+        self.critic_type = critic_type
         if not is_positive_int(n_quantiles) or n_quantiles < 2:
             raise ValueError(f"n_quantiles must be an integer >= 2, got {n_quantiles!r}")
         self.n_quantiles = n_quantiles
@@ -207,9 +170,8 @@ class DSACPolicy(SACPolicy):
 
     def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> DistributionalCritic:  # type: ignore[override]
         critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
-        if self.critic_type == "quantile":
-            return QuantileCritic(**critic_kwargs, n_quantiles=self.n_quantiles).to(self.device)
-        return GaussianCritic(**critic_kwargs).to(self.device)
+        output_dim = check_critic_type(self.critic_type).output_dim(self.n_quantiles)
+        return DistributionalCritic(**critic_kwargs, output_dim=output_dim).to(self.device)
 
 
 MlpPolicy = DSACPolicy

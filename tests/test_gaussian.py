@@ -1,15 +1,20 @@
-"""The DSAC-T formulas of sb3_dsac.common.distributional on hand-made tensors."""
+"""The DSAC-T formulas of sb3_dsac.common.gaussian on hand-made tensors."""
 
 import pytest
 import torch as th
 
-from sb3_dsac.common.distributional import (
+from sb3_dsac.common.distribution import SoftTDTarget, update_running_std
+from sb3_dsac.common.gaussian import (
     LOSS_EPS,
     clip_target_sample,
     gaussian_critic_loss,
+    gaussian_critic_loss_2025,
     gaussian_td_targets,
-    update_running_std,
 )
+
+
+def td_target(next_log_prob, rewards, dones, discounts, alpha) -> SoftTDTarget:
+    return SoftTDTarget(rewards, (1.0 - dones) * discounts, alpha * next_log_prob)
 
 
 def test_critic_loss_gradients_equal_closed_forms():
@@ -41,7 +46,7 @@ def test_targets_take_the_twin_with_the_smaller_mean_and_mask_terminals():
     rewards = th.tensor([[1.0], [2.0], [3.0]])
     dones = th.tensor([[0.0], [0.0], [1.0]])
     alpha = th.tensor(0.5)
-    target_mean, target_sample = gaussian_td_targets(next_mean, next_std, next_log_prob, rewards, dones, 0.9, alpha)
+    target_mean, target_sample = gaussian_td_targets(next_mean, next_std, td_target(next_log_prob, rewards, dones, 0.9, alpha))
 
     soft_next = th.tensor([[3.0], [-1.0], [4.0]]) - 0.5 * next_log_prob
     expected = rewards + 0.9 * th.tensor([[1.0], [1.0], [0.0]]) * soft_next
@@ -57,7 +62,9 @@ def test_targets_use_per_transition_discounts():
     next_std = th.zeros(2, 2)
     zeros = th.zeros(2, 1)
     discounts = th.tensor([[0.5], [0.25]])
-    target_mean, _ = gaussian_td_targets(next_mean, next_std, zeros, th.ones(2, 1), zeros, discounts, th.tensor(1.0))
+    target_mean, _ = gaussian_td_targets(
+        next_mean, next_std, td_target(zeros, th.ones(2, 1), zeros, discounts, th.tensor(1.0))
+    )
     assert th.allclose(target_mean, th.tensor([[2.0], [1.5]]))
 
 
@@ -67,7 +74,7 @@ def test_sampled_target_noise_is_clipped_to_three_std():
     next_mean = th.zeros(n, 2)
     next_std = th.ones(n, 2)
     zeros = th.zeros(n, 1)
-    _, target_sample = gaussian_td_targets(next_mean, next_std, zeros, zeros, zeros, 1.0, th.tensor(0.0))
+    _, target_sample = gaussian_td_targets(next_mean, next_std, td_target(zeros, zeros, zeros, 1.0, th.tensor(0.0)))
     assert target_sample.abs().max() <= 3.0
     assert target_sample.abs().max() > 2.9  # the clip is reached, not a smaller spread
     assert abs(target_sample.std().item() - 0.9975) < 0.005  # std of N(0,1) clamped at +-3
@@ -131,3 +138,51 @@ def test_batched_mlp_equals_separate_mlps_on_the_concatenated_input():
         assert th.allclose(out[:, i], h, atol=1e-6)
     with pytest.raises(ValueError, match="inputs have 4 features in all, the layer expects 7"):
         net(obs)
+
+
+@pytest.mark.parametrize(
+    ("mean", "std", "target_mean", "target_clipped", "std_bar", "loss", "dmu", "dsigma"),
+    [
+        # ratio 0.64 / (0.25 + 0.1) = 1.828571; H(-2) = 2; H(1) = 0.5; std term 0.5 (0.25 - 0.5) / 0.6
+        (1.0, 0.5, 3.0, 0.0, 0.8, 1.828571 * (2.0 - 0.208333), 1.828571 * -2.0, 1.828571 * -0.25 / 0.6),
+        # Huber's linear part (|100| > 50: H = 50 (100 - 25)) and the weight clamped at 10
+        (100.0, 0.05, 0.0, 100.0, 2.0, 10 * (3750 + 0.05 * 0.0025 / 0.15), 10 * 50.0, 10 * 0.0025 / 0.15),
+    ],
+)
+def test_the_2025_loss_equals_hand_computed_values_and_gradients(
+    mean, std, target_mean, target_clipped, std_bar, loss, dmu, dsigma
+):
+    mean_t = th.tensor([[mean]], requires_grad=True)
+    std_t = th.tensor([[std]], requires_grad=True)
+    value = gaussian_critic_loss_2025(
+        mean_t, std_t, th.tensor([[target_mean]]), th.tensor([[target_clipped]]), th.tensor([std_bar])
+    )
+    value.backward()
+    assert value.item() == pytest.approx(loss, rel=1e-5)
+    assert mean_t.grad.item() == pytest.approx(dmu, rel=1e-5)
+    assert std_t.grad.item() == pytest.approx(dsigma, rel=1e-5)
+
+
+def test_the_2025_loss_averages_the_batch_and_sums_the_critics():
+    mean = th.tensor([[1.0, 100.0], [1.0, 100.0]])
+    std = th.tensor([[0.5, 0.05], [0.5, 0.05]])
+    both = gaussian_critic_loss_2025(
+        mean, std, th.tensor([[3.0], [3.0]]), th.tensor([[0.0, 100.0], [0.0, 100.0]]), th.tensor([0.8, 2.0])
+    )
+    first = gaussian_critic_loss_2025(mean[:1, :1], std[:1, :1], th.tensor([[3.0]]), th.tensor([[0.0]]), th.tensor([0.8]))
+    second = gaussian_critic_loss_2025(mean[:1, 1:], std[:1, 1:], th.tensor([[3.0]]), th.tensor([[100.0]]), th.tensor([2.0]))
+    assert both.item() == pytest.approx(first.item() + second.item(), rel=1e-6)
+
+
+@pytest.mark.parametrize("critic_loss", ["dsac-t", "dsac-t-2025"])
+def test_each_critic_loss_trains_the_mean_to_the_terminal_reward(silent_logger, critic_loss):
+    from tests.test_dsac import fill_constant_buffer, small_dsac
+
+    model = small_dsac(critic_loss=critic_loss, reward_scale=0.5, gamma=0.0, learning_rate=3e-3, ent_coef=0.1)
+    model.set_logger(silent_logger)
+    fill_constant_buffer(model, reward=1.0, done=True)
+    model.train(gradient_steps=500, batch_size=64)
+    obs = th.as_tensor(model.replay_buffer.observations[:256, 0])
+    with th.no_grad():
+        mean, _ = model.returns.moments(model.critic(obs, th.as_tensor(model.replay_buffer.actions[:256, 0])))
+    assert mean.mean().item() == pytest.approx(0.5, abs=0.03)

@@ -5,28 +5,33 @@ Each controller is an SB3 callback that, once per epoch, measures the variance `
 signal (eq. 21) and moves the entropy coefficient alpha by its rule (eqs. 17-20, Algorithm 1),
 clamped to ``[alpha_min, alpha_max]``. The adjustment runs in ``_on_rollout_end``, right before
 each ``train()``, so the update that follows uses the new alpha; while a controller drives alpha
-the dual (target-entropy) update is off.
+the dual (target-entropy) update is off. Epochs start once the model learns (``learning_starts``).
+
+Direction: the paper's equations lower alpha when ``V`` is above the band and raise it below;
+its abstract and conclusion read as the opposite ("high uncertainty, broad exploration"). The
+controllers follow the equations.
 
 The ``"reward"`` and ``"critic_loss"`` sources also work on SB3 ``SAC`` and sb3-contrib ``TQC``.
+A controller reaches the model only through :mod:`sb3_dsac.callbacks.target`.
 """
 
 import math
+import warnings
 from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Iterable
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
-import torch as th
-from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_dsac.callbacks.target import AlphaTarget, alpha_target
 from sb3_dsac.common.checks import check_non_negative, check_positive, is_finite_number, is_positive_int
 
 #: The signals whose variance a controller can follow.
 VARIANCE_SOURCES = ("return", "reward", "critic_loss")
-#: Name of the model attribute that carries the controller state through save/load.
-STATE_ATTRIBUTE = "alpha_controller_state"
+#: How ``V`` is scaled before it is compared with the band.
+VARIANCE_SCALES = ("relative", "absolute")
 
 
 def population_variance(values: Iterable[float]) -> float:
@@ -40,53 +45,24 @@ def population_variance(values: Iterable[float]) -> float:
     return float(array.var()) if array.size >= 2 else float("nan")
 
 
-def get_alpha(model: BaseAlgorithm) -> float:
-    """The entropy coefficient of a DSAC, SAC or TQC model."""
-    if hasattr(model, "ent_coef_value"):
-        return float(model.ent_coef_value)
-    log_ent_coef = getattr(model, "log_ent_coef", None)
-    if log_ent_coef is not None:
-        return float(log_ent_coef.detach().exp().item())
-    if hasattr(model, "ent_coef_tensor"):
-        return float(model.ent_coef_tensor.item())
-    raise TypeError(f"{type(model).__name__} has no entropy coefficient: use an alpha controller with DSAC, SAC or TQC")
-
-
-def set_alpha(model: BaseAlgorithm, value: float) -> None:
-    """
-    Set the entropy coefficient and keep the dual update from moving it again.
-
-    DSAC: :meth:`~sb3_dsac.DSAC.set_ent_coef`, which also switches its dual update off.
-    SAC / TQC: the existing tensor is filled in place (never replaced: that would detach it from
-    its optimiser and break loading). Their dual update cannot be switched off from outside, so
-    the controllers fill it again before every ``train()``; with ``ent_coef="auto"`` and
-    ``gradient_steps > 1`` the dual step can still nudge alpha between the gradient steps of one
-    ``train()`` call: give SAC / TQC a float ``ent_coef`` when a controller drives it.
-    """
-    if hasattr(model, "set_ent_coef"):
-        model.set_ent_coef(value)
-        return
-    with th.no_grad():
-        log_ent_coef = getattr(model, "log_ent_coef", None)
-        if log_ent_coef is not None:
-            log_ent_coef.fill_(math.log(value))
-        elif hasattr(model, "ent_coef_tensor"):
-            model.ent_coef_tensor.fill_(value)
-        else:
-            raise TypeError(f"{type(model).__name__} has no entropy coefficient: use an alpha controller with DSAC, SAC or TQC")
-
-
 #: Arguments every controller has; :attr:`AlphaController.rule_params` adds the rule's own.
-BASE_PARAMS = ("variance_source", "window", "epoch_length", "initial_alpha", "alpha_min", "alpha_max", "v_low", "v_high")
+BASE_PARAMS = (
+    "variance_source", "variance_scale", "window", "epoch_length", "initial_alpha", "alpha_min", "alpha_max", "v_low",
+    "v_high", "adjust_during_warmup", "clamp_warning_epochs",
+)  # fmt: skip
 
 
 class AlphaController(BaseCallback, ABC):
     """
-    Base of the alpha controllers: the epoch cadence, the signal window, clamping, logging, state.
+    Base of the alpha controllers: the epoch cadence, the signal window, the scale of ``V``,
+    clamping, logging and state.
 
     :param variance_source: The signal of ``V``: ``"return"`` (the critic's predicted return
         variance; needs a distributional critic), ``"reward"`` (per-step rewards, times the model's
         ``reward_scale``) or ``"critic_loss"`` (the critic loss of each update)
+    :param variance_scale: ``"relative"``: ``V`` divided by its own value at the first epoch after
+        learning starts (that epoch only measures it), so that the band means the same on every task
+        and signal; ``"absolute"``: ``V`` in the signal's units, as the paper prints it
     :param window: ``n`` of eq. 21: how many recent values of the signal ``V`` is computed over
     :param epoch_length: An epoch is this many env steps (int), or ``"episode"``: each episode end
     :param initial_alpha: alpha at the start of training; None: the model's current alpha.
@@ -95,6 +71,10 @@ class AlphaController(BaseCallback, ABC):
     :param alpha_max: Upper clamp of alpha
     :param v_low: Lower bound of the target variance band
     :param v_high: Upper bound of the target variance band
+    :param adjust_during_warmup: Also adjust alpha before ``learning_starts`` (while the model only
+        collects random actions); off by default: epochs start with learning
+    :param clamp_warning_epochs: Warn once when alpha has sat at ``alpha_min`` or ``alpha_max`` for
+        this many consecutive epochs (``adapt/at_clamp`` logs it every epoch)
     :param verbose: 1 prints each adjustment
 
     For ``"return"``, each value of the signal is already a variance (the batch mean of the
@@ -104,6 +84,10 @@ class AlphaController(BaseCallback, ABC):
 
     #: Names of the rule's own arguments (for :attr:`config`)
     rule_params: tuple[str, ...] = ()
+    #: Whether the rule reads ``V`` (the decays do not: they need no reference epoch)
+    uses_variance: ClassVar[bool] = True
+    #: Declares a callback that sets alpha: DSAC refuses two in one run
+    drives_alpha: ClassVar[bool] = True
 
     def __init__(
         self,
@@ -115,11 +99,16 @@ class AlphaController(BaseCallback, ABC):
         alpha_max: float = 1.0,
         v_low: float = 0.05,
         v_high: float = 0.5,
+        variance_scale: str = "relative",
+        adjust_during_warmup: bool = False,
+        clamp_warning_epochs: int = 10,
         verbose: int = 0,
     ):
         super().__init__(verbose)
         if variance_source not in VARIANCE_SOURCES:
             raise ValueError(f"variance_source must be one of {VARIANCE_SOURCES}, got {variance_source!r}")
+        if variance_scale not in VARIANCE_SCALES:
+            raise ValueError(f"variance_scale must be one of {VARIANCE_SCALES}, got {variance_scale!r}")
         if not is_positive_int(window) or window < 2:
             raise ValueError(f"window must be an integer >= 2, got {window!r}")
         if epoch_length != "episode" and not is_positive_int(epoch_length):
@@ -132,7 +121,12 @@ class AlphaController(BaseCallback, ABC):
             check_positive("initial_alpha", initial_alpha)
         if not (is_finite_number(v_low) and is_finite_number(v_high)) or v_low >= v_high:
             raise ValueError(f"v_low must be < v_high (both finite), got v_low={v_low!r}, v_high={v_high!r}")
+        if not isinstance(adjust_during_warmup, bool):
+            raise ValueError(f"adjust_during_warmup must be True or False, got {adjust_during_warmup!r}")
+        if not is_positive_int(clamp_warning_epochs):
+            raise ValueError(f"clamp_warning_epochs must be an integer >= 1, got {clamp_warning_epochs!r}")
         self.variance_source = variance_source
+        self.variance_scale = variance_scale
         self.window = window
         self.epoch_length = epoch_length
         self.initial_alpha = initial_alpha
@@ -140,7 +134,10 @@ class AlphaController(BaseCallback, ABC):
         self.alpha_max = alpha_max
         self.v_low = v_low
         self.v_high = v_high
+        self.adjust_during_warmup = adjust_during_warmup
+        self.clamp_warning_epochs = clamp_warning_epochs
         self.state: dict[str, Any] = self._fresh_state()
+        self.target: AlphaTarget
 
     # --- The rule of each controller ----------------------------------------------------------
 
@@ -150,7 +147,7 @@ class AlphaController(BaseCallback, ABC):
         The unclamped alpha after epoch ``epoch`` (1 for the first adjustment).
 
         :param alpha: alpha before this epoch
-        :param variance: ``V`` of this epoch
+        :param variance: ``V`` of this epoch, scaled (``variance_scale``)
         :param epoch: 1-based index of this epoch
         """
 
@@ -160,6 +157,9 @@ class AlphaController(BaseCallback, ABC):
 
     def in_band(self, variance: float) -> bool:
         return self.v_low <= variance <= self.v_high
+
+    def at_clamp(self, alpha: float) -> bool:
+        return alpha <= self.alpha_min * (1 + 1e-9) or alpha >= self.alpha_max * (1 - 1e-9)
 
     @property
     def config(self) -> dict[str, Any]:
@@ -173,41 +173,48 @@ class AlphaController(BaseCallback, ABC):
             "kind": type(self).__name__,
             "epoch": 0,
             "alpha": None,
+            #: alpha when the controller started (eq. 18's alpha_0)
+            "alpha0": None,
             "variance": float("nan"),
+            #: V of the reference epoch (variance_scale="relative"); None until measured
+            "reference": None,
             "signal": deque(maxlen=self.window),
             "epoch_start": 0,
             "episodes": 0,
             "n_updates_seen": 0,
+            "epochs_in_band": 0,
+            "epochs_at_clamp": 0,
+            "clamp_warned": False,
         }
 
     def _init_callback(self) -> None:
-        if self.variance_source == "return" and not hasattr(self.model, "update_stats"):
-            raise ValueError(
-                f"variance_source='return' needs a distributional critic (DSAC); {type(self.model).__name__} has none: "
-                "use variance_source='reward' or 'critic_loss'"
-            )
-        saved = getattr(self.model, STATE_ATTRIBUTE, None)
+        self.target = alpha_target(self.model)
+        if self.variance_source == "return":
+            self.target.update_signal("return", 0)  # raises for a model without a distributional critic
+        saved = self.target.controller_state
         if isinstance(saved, dict) and saved.get("kind") == type(self).__name__:
-            # Resume: alpha is the model's; epoch, counters and signal window continue
-            self.state = {**saved, "signal": deque(saved["signal"], maxlen=self.window)}
-            alpha = get_alpha(self.model)
+            # Resume: alpha is the model's; epoch, counters, reference and signal window continue
+            self.state = {**self._fresh_state(), **saved, "signal": deque(saved["signal"], maxlen=self.window)}
+            alpha = self.target.alpha
         else:
             self.state = self._fresh_state()
-            alpha = self.initial_alpha if self.initial_alpha is not None else get_alpha(self.model)
+            alpha = self.initial_alpha if self.initial_alpha is not None else self.target.alpha
             self.state["epoch_start"] = self.model.num_timesteps
-            self.state["n_updates_seen"] = self.model._n_updates
+            self.state["n_updates_seen"] = self.target.n_updates
         self.state["config"] = self.config
         # A run that restarted its step counter (reset_num_timesteps=True) starts a new epoch now
         self.state["epoch_start"] = min(self.state["epoch_start"], self.model.num_timesteps)
-        self.state["n_updates_seen"] = min(self.state["n_updates_seen"], self.model._n_updates)
+        self.state["n_updates_seen"] = min(self.state["n_updates_seen"], self.target.n_updates)
         alpha = float(np.clip(alpha, self.alpha_min, self.alpha_max))
-        set_alpha(self.model, alpha)
+        if self.state["alpha0"] is None:
+            self.state["alpha0"] = alpha
+        self.target.set_alpha(alpha)
         self.state["alpha"] = alpha
-        setattr(self.model, STATE_ATTRIBUTE, self.state)
+        self.target.controller_state = self.state
 
     def _on_step(self) -> bool:
         if self.variance_source == "reward":
-            scale = float(getattr(self.model, "reward_scale", 1.0))
+            scale = self.target.reward_scale
             self.state["signal"].extend((scale * np.asarray(self.locals["rewards"], dtype=np.float64)).ravel().tolist())
         if self.epoch_length == "episode":
             self.state["episodes"] += int(np.sum(self.locals["dones"]))
@@ -215,50 +222,76 @@ class AlphaController(BaseCallback, ABC):
 
     def _collect_updates(self) -> None:
         """Append the statistics of the updates made since the last call."""
-        n_new = self.model._n_updates - self.state["n_updates_seen"]
+        n_new = self.target.n_updates - self.state["n_updates_seen"]
         if n_new <= 0:
             return
-        self.state["n_updates_seen"] = self.model._n_updates
-        stats = getattr(self.model, "update_stats", None)
-        if stats is not None:
-            history = stats.return_variance if self.variance_source == "return" else stats.critic_loss
-            self.state["signal"].extend(history[-i] for i in range(min(n_new, len(history)), 0, -1))
-        elif "train/critic_loss" in self.model.logger.name_to_value:
-            # SB3 SAC / TQC: one mean critic loss per train() call
-            self.state["signal"].append(float(self.model.logger.name_to_value["train/critic_loss"]))
+        self.state["n_updates_seen"] = self.target.n_updates
+        self.state["signal"].extend(self.target.update_signal(self.variance_source, n_new))
 
     def _epoch_due(self) -> bool:
         if self.epoch_length == "episode":
             return self.state["episodes"] > 0
         return self.model.num_timesteps - self.state["epoch_start"] >= self.epoch_length
 
+    def _in_warmup(self) -> bool:
+        """Before the first ``train()``: this rollout end is the last one that only collects."""
+        return not self.adjust_during_warmup and self.model.num_timesteps <= self.target.learning_starts
+
     def _on_rollout_end(self) -> None:
         if self.variance_source != "reward":
             self._collect_updates()
-        if not self._epoch_due() or len(self.state["signal"]) < 2:
+        if self._in_warmup():
+            # Epochs start with learning: the clock restarts until then
+            self.state.update(epoch_start=self.model.num_timesteps, episodes=0)
+        if self._in_warmup() or not self._epoch_due() or len(self.state["signal"]) < 2:
             # Re-assert alpha before this train(): SAC / TQC may run their own dual step
-            set_alpha(self.model, self.state["alpha"])
+            self.target.set_alpha(self.state["alpha"])
             return
         signal = self.state["signal"]
-        variance = float(np.mean(signal)) if self.variance_source == "return" else population_variance(signal)
+        raw = float(np.mean(signal)) if self.variance_source == "return" else population_variance(signal)
+        self.state.update(episodes=0, epoch_start=self.model.num_timesteps)
+        if self.uses_variance and self.variance_scale == "relative" and self.state["reference"] is None:
+            # The reference epoch: measure V_0, leave alpha as it is
+            self.state["reference"] = max(raw, 1e-12)
+            self.logger.record("adapt/variance_reference", self.state["reference"])
+            return
+        variance = raw / self.state["reference"] if self.uses_variance and self.variance_scale == "relative" else raw
         epoch = self.state["epoch"] + 1
         alpha = self.step(self.state["alpha"], variance, epoch)
-        set_alpha(self.model, alpha)
-        self.state.update(alpha=alpha, variance=variance, epoch=epoch, episodes=0, epoch_start=self.model.num_timesteps)
+        self.target.set_alpha(alpha)
+        self._count(alpha, variance)
+        self.state.update(alpha=alpha, variance=variance, epoch=epoch)
         self.logger.record("adapt/alpha", alpha)
         self.logger.record("adapt/variance", variance)
+        self.logger.record("adapt/variance_raw", raw)
         self.logger.record("adapt/in_band", float(self.in_band(variance)))
+        self.logger.record("adapt/in_band_fraction", self.state["epochs_in_band"] / epoch)
+        self.logger.record("adapt/at_clamp", float(self.at_clamp(alpha)))
         self.logger.record("adapt/epoch", epoch)
         if self.verbose >= 1:
             print(f"{type(self).__name__} epoch {epoch}: V={variance:.4g} alpha={alpha:.4g}")
+
+    def _count(self, alpha: float, variance: float) -> None:
+        """Band and clamp counters; warn once per run when alpha sits at a clamp."""
+        self.state["epochs_in_band"] += int(self.in_band(variance))
+        self.state["epochs_at_clamp"] = self.state["epochs_at_clamp"] + 1 if self.at_clamp(alpha) else 0
+        if self.state["epochs_at_clamp"] >= self.clamp_warning_epochs and not self.state["clamp_warned"]:
+            self.state["clamp_warned"] = True
+            bound = "alpha_min" if alpha <= self.alpha_min * (1 + 1e-9) else "alpha_max"
+            warnings.warn(
+                f"{type(self).__name__}: alpha has been at {bound}={alpha:g} for {self.state['epochs_at_clamp']} epochs "
+                f"(V={variance:.3g}, band [{self.v_low:g}, {self.v_high:g}]): the controller is not adapting; check "
+                "the scale of V (variance_scale, the README's V table) or the band",
+                stacklevel=2,
+            )
 
     def _on_training_end(self) -> None:
         # rl-zoo3 calls this twice (and on callbacks a run never started): re-asserting alpha
         # and the state is idempotent
         if getattr(self, "model", None) is None:
             return
-        set_alpha(self.model, self.state["alpha"])
-        setattr(self.model, STATE_ATTRIBUTE, self.state)
+        self.target.set_alpha(self.state["alpha"])
+        self.target.controller_state = self.state
 
 
 def _safe_exp(exponent: float) -> float:
@@ -275,6 +308,7 @@ class LinearDecayAlpha(AlphaController):
     """
 
     rule_params = ("gamma_decay",)
+    uses_variance = False
 
     def __init__(self, gamma_decay: float = 1e-3, **kwargs: Any):
         check_non_negative("gamma_decay", gamma_decay)
@@ -287,22 +321,36 @@ class LinearDecayAlpha(AlphaController):
 
 class ExponentialDecayAlpha(AlphaController):
     """
-    Exponential decay (eq. 18, as written: compounding): ``alpha <- alpha * exp(-decay_rate * i)``
-    at epoch ``i = 1, 2, ...``, whatever ``V``.
+    Exponential decay (eq. 18), whatever ``V``, at epoch ``i = 1, 2, ...``:
+
+    - ``form="plain"`` (default): ``alpha_i = alpha_0 exp(-decay_rate * i)``, the decay the paper's
+      prose describes (sec. 2.2, "alpha_0 exp(-k t)");
+    - ``form="compounding"``: ``alpha <- alpha * exp(-decay_rate * i)`` each epoch, eq. 18 as printed,
+      i.e. ``alpha_0 exp(-decay_rate * i (i + 1) / 2)``.
 
     :param decay_rate: lambda (>= 0)
+    :param form: ``"plain"`` or ``"compounding"``
     :param kwargs: See :class:`AlphaController`
     """
 
-    rule_params = ("decay_rate",)
+    rule_params = ("decay_rate", "form")
+    uses_variance = False
+    FORMS = ("plain", "compounding")
 
-    def __init__(self, decay_rate: float = 1e-3, **kwargs: Any):
+    def __init__(self, decay_rate: float = 1e-3, form: str = "plain", **kwargs: Any):
         check_non_negative("decay_rate", decay_rate)
+        if form not in self.FORMS:
+            raise ValueError(f"form must be one of {self.FORMS}, got {form!r}")
         self.decay_rate = decay_rate
+        self.form = form
         super().__init__(**kwargs)
 
     def next_alpha(self, alpha: float, variance: float, epoch: int) -> float:
-        return alpha * _safe_exp(-self.decay_rate * epoch)
+        if self.form == "compounding":
+            return alpha * _safe_exp(-self.decay_rate * epoch)
+        if self.state["alpha0"] is None:  # the rule used on its own: alpha_0 is the alpha it starts from
+            self.state["alpha0"] = alpha
+        return self.state["alpha0"] * _safe_exp(-self.decay_rate * epoch)
 
 
 class LinearAdaptiveAlpha(AlphaController):
@@ -380,8 +428,6 @@ class MultiplicativeAlpha(AlphaController):
         if variance < self.v_low:
             return alpha * self.beta_inc
         return alpha
-
-
 
 
 #: ``alpha_controller=dict(kind=..., **kwargs)`` names of the controllers.

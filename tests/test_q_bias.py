@@ -8,7 +8,7 @@ from sb3_contrib import TQC
 from stable_baselines3 import SAC
 
 from sb3_dsac import DSAC
-from sb3_dsac.evaluation import QBiasCallback, soft_returns
+from sb3_dsac.callbacks import QBiasCallback, soft_returns
 
 TINY = dict(learning_starts=30, batch_size=16, policy_kwargs=dict(net_arch=[16, 16]), seed=0)
 

@@ -24,7 +24,7 @@ import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_dsac.callbacks import get_alpha
+from sb3_dsac.callbacks.target import alpha_target
 
 
 def soft_returns(
@@ -52,9 +52,9 @@ def q_estimate(model: BaseAlgorithm, obs: th.Tensor, actions: th.Tensor) -> th.T
     """The value the algorithm's actor maximises at ``(obs, actions)``, ``(batch,)``."""
     with th.no_grad():
         output = model.critic(obs, actions)  # type: ignore[attr-defined]
-        if hasattr(model, "critic_type"):  # DSAC
-            mean = output[0] if isinstance(output, tuple) else output.mean(dim=-1)
-            return mean.min(dim=1).values
+        returns = getattr(model, "returns", None)
+        if returns is not None:  # DSAC: its critic type knows (risk-neutral twin minimum)
+            return returns.q_estimate(output)
         if isinstance(output, tuple):  # SAC: twin Q-values
             return th.cat(output, dim=1).min(dim=1).values
         return output.mean(dim=(1, 2))  # TQC: (batch, critics, quantiles)
@@ -73,7 +73,9 @@ class QBiasCallback(BaseCallback):
     :param verbose: 1 prints each evaluation
     """
 
-    def __init__(self, eval_env: gym.Env, eval_freq: int = 10_000, n_episodes: int = 5, log_path: str | None = None, verbose: int = 0):
+    def __init__(
+        self, eval_env: gym.Env, eval_freq: int = 10_000, n_episodes: int = 5, log_path: str | None = None, verbose: int = 0
+    ):
         super().__init__(verbose)
         self.eval_env = eval_env
         self.eval_freq = eval_freq
@@ -109,8 +111,8 @@ class QBiasCallback(BaseCallback):
         return env_action, float(log_prob.item()), (obs_tensor, action)
 
     def _episode_bias(self) -> np.ndarray:
-        gamma, alpha = float(self.model.gamma), get_alpha(self.model)
-        scale = float(getattr(self.model, "reward_scale", 1.0))
+        target = alpha_target(self.model)
+        gamma, alpha, scale = float(self.model.gamma), target.alpha, target.reward_scale
         obs, _ = self.eval_env.reset()
         rewards, log_probs, estimates = [], [], []
         done = truncated = False

@@ -1,0 +1,96 @@
+"""The entropy coefficient (temperature) alpha of SAC-style algorithms, as one object."""
+
+import math
+
+import torch as th
+
+from sb3_dsac.common.checks import is_positive_number
+
+
+def initial_ent_coef(ent_coef: object) -> float | None:
+    """The initial alpha of an ``ent_coef`` argument (a float, ``"auto"`` or ``"auto_<x>"``), None if invalid."""
+    if isinstance(ent_coef, str):
+        if ent_coef == "auto":
+            return 1.0
+        prefix, _, init = ent_coef.partition("_")
+        try:
+            value = float(init)
+        except ValueError:
+            return None
+        return value if prefix == "auto" and math.isfinite(value) and value > 0 else None
+    return float(ent_coef) if is_positive_number(ent_coef) else None  # type: ignore[arg-type]
+
+
+class EntropyCoefficient:
+    """
+    alpha = ``exp(log_ent_coef)``, fixed or learned by SAC's dual update toward a target entropy.
+
+    The dual step (Haarnoja et al. 2018, "Soft Actor-Critic Algorithms and Applications", eq. 18)
+    minimises ``-log_alpha * (log pi + target_entropy)`` over a batch, exactly as SB3's SAC.
+    :meth:`set` hands alpha to an outside driver (a controller callback): the tensor is filled in
+    place, so its optimiser and saving stay valid, and the dual step stays off until :meth:`unfreeze`.
+
+    :param ent_coef: A float (fixed alpha), ``"auto"`` (learned, starting at 1) or ``"auto_<x>"``
+        (learned, starting at x)
+    :param target_entropy: Target entropy of the dual update
+    :param learning_rate: Adam learning rate of the dual update
+    :param device: Device of the tensor
+    """
+
+    def __init__(self, ent_coef: str | float, target_entropy: float, learning_rate: float, device: th.device | str = "cpu"):
+        init_value = initial_ent_coef(ent_coef)
+        if init_value is None:
+            raise ValueError(f"ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>', got {ent_coef!r}")
+        self.ent_coef = ent_coef
+        self.target_entropy = float(target_entropy)
+        self.log_ent_coef = th.full((1,), math.log(init_value), device=device, requires_grad=isinstance(ent_coef, str))
+        self.optimizer = th.optim.Adam([self.log_ent_coef], lr=learning_rate) if isinstance(ent_coef, str) else None
+        #: True while an outside driver holds alpha; a CPU tensor so that it is saved with the model
+        self.frozen_flag = th.zeros((), dtype=th.bool)
+
+    @property
+    def value(self) -> float:
+        """alpha, as a float (one host sync)."""
+        return float(self.log_ent_coef.detach().exp().item())
+
+    def tensor(self) -> th.Tensor:
+        """alpha as a ``(1,)`` tensor without gradient, for the losses."""
+        return self.log_ent_coef.detach().exp()
+
+    @property
+    def frozen(self) -> bool:
+        return bool(self.frozen_flag)
+
+    @property
+    def learns(self) -> bool:
+        """Whether the dual update is driving alpha."""
+        return self.optimizer is not None and not self.frozen
+
+    def set(self, value: float) -> None:
+        """Set alpha (a finite float > 0) and switch the dual update off."""
+        if not is_positive_number(value):
+            raise ValueError(f"ent_coef value must be a finite float > 0, got {value!r}")
+        with th.no_grad():
+            self.log_ent_coef.fill_(math.log(float(value)))
+        self.frozen_flag.fill_(True)
+
+    def unfreeze(self) -> None:
+        """Let the dual update drive alpha again, from its current value."""
+        if self.optimizer is None:
+            raise ValueError(f"ent_coef={self.ent_coef!r} is fixed: only a model built with ent_coef='auto' learns alpha")
+        self.frozen_flag.fill_(False)
+
+    def update(self, log_prob: th.Tensor) -> th.Tensor:
+        """
+        One dual step on a batch of ``log pi(a|s)`` (no gradient to the actor) when alpha is learned.
+
+        :return: The dual loss, detached (0 when alpha is not learned)
+        """
+        if not self.learns:
+            return th.zeros((), device=self.log_ent_coef.device)
+        assert self.optimizer is not None
+        loss = -(self.log_ent_coef * (log_prob.detach() + self.target_entropy)).mean()
+        self.optimizer.zero_grad()
+        loss.backward()
+        self.optimizer.step()
+        return loss.detach()

@@ -1,0 +1,46 @@
+"""Files saved by sb3-dsac 0.1.0 load and behave as they did (``tests/data``, made by that version)."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_dsac import DSAC
+from sb3_dsac.callbacks import ExponentialAdaptiveAlpha
+
+DATA = Path(__file__).resolve().parent / "data"
+EXPECTED = json.loads((DATA / "dsac-0.1.0-expected.json").read_text())
+OBS = np.array([[0.3, -0.2, 0.5], [-1.0, 0.0, 0.1]], dtype=np.float32)
+
+
+@pytest.mark.parametrize("kind", ["gaussian", "quantile"])
+def test_a_model_saved_by_version_0_1_0_loads_with_its_state(kind):
+    expected = EXPECTED[kind]
+    model = DSAC.load(DATA / f"dsac-0.1.0-{kind}.zip")
+    actions, _ = model.predict(OBS, deterministic=True)
+    np.testing.assert_allclose(actions, expected["actions"], rtol=1e-6)
+    assert model.ent_coef_value == pytest.approx(expected["ent_coef"], rel=1e-6)
+    assert model.temperature.frozen is expected["frozen"] and model.learns_ent_coef is not expected["frozen"]
+    assert model.return_std_bar.tolist() == pytest.approx(expected["std_bar"])
+    assert model._n_updates == expected["n_updates"]
+    # The optimiser of alpha holds the loaded tensor
+    assert model.ent_coef_optimizer.param_groups[0]["params"][0] is model.log_ent_coef
+    assert "ent_coef_frozen" not in model.__dict__
+
+
+def test_a_controller_resumes_from_a_version_0_1_0_file(tmp_path):
+    model = DSAC.load(DATA / "dsac-0.1.0-gaussian.zip", env=make_vec_env("Pendulum-v1"))
+    assert model.alpha_controller_state["epoch"] == EXPECTED["gaussian"]["epoch"]
+    controller = ExponentialAdaptiveAlpha(variance_source="reward", epoch_length=100, initial_alpha=0.3)
+    model.learn(200, callback=controller, reset_num_timesteps=False)
+    assert controller.state["epoch"] > EXPECTED["gaussian"]["epoch"]
+    # Saved again by this version, it loads the same
+    model.save(tmp_path / "again.zip")
+    loaded = DSAC.load(tmp_path / "again.zip")
+    assert loaded.ent_coef_value == pytest.approx(model.ent_coef_value) and loaded.temperature.frozen
+    with th.no_grad():
+        obs, act = th.as_tensor(OBS), th.zeros(2, 1)
+        assert th.equal(loaded.critic(obs, act), model.critic(obs, act))

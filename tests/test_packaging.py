@@ -1,0 +1,57 @@
+"""The source distribution builds a wheel, and both install into a fresh venv where rl-zoo3 runs ``--algo dsac``."""
+
+import os
+import subprocess
+import sys
+import sysconfig
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def run(command: list[str], **kwargs) -> str:
+    result = subprocess.run(command, capture_output=True, text=True, timeout=900, **kwargs)
+    assert result.returncode == 0, (command, result.stdout[-3000:], result.stderr[-3000:])
+    return result.stdout + result.stderr
+
+
+def fresh_venv(folder: Path) -> Path:
+    """
+    A new venv whose own site-packages is empty; the dependencies (torch, SB3, rl-zoo3, ...) come
+    from this interpreter's site-packages through a plain path entry, which does not run that
+    folder's ``.pth`` files, so an editable sb3-dsac there stays invisible.
+    """
+    run([sys.executable, "-m", "venv", "--without-pip", str(folder)])
+    python = folder / "bin" / "python"
+    site = run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"]).strip()
+    Path(site, "_dependencies.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    return python
+
+
+@pytest.fixture(scope="module")
+def dist(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("dist")
+    run([sys.executable, "-m", "build", "--outdir", str(folder), str(ROOT)])  # the wheel is built from the sdist
+    return folder
+
+
+@pytest.mark.parametrize("artifact", ["*.whl", "*.tar.gz"])
+def test_a_fresh_venv_installs_the_package_and_runs_rl_zoo3_with_it(tmp_path, dist, artifact):
+    (package,) = dist.glob(artifact)
+    python = fresh_venv(tmp_path / "venv")
+    run([sys.executable, "-m", "pip", "--python", str(python), "install", "--no-deps", "--no-build-isolation", str(package)])
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "SB3_DSAC_NO_ZOO_REGISTRATION")}
+    where = run(
+        [str(python), "-c", "import sb3_dsac, sb3_dsac.zoo; print(sb3_dsac.__file__, sb3_dsac.zoo.default_config_path())"],
+        cwd=tmp_path,
+        env=env,
+    )
+    assert str(tmp_path / "venv") in where and "site-packages/sb3_dsac/hyperparams/dsac.yml" in where
+    # The bare rl-zoo3 command: the wheel's start-up hook registers DSAC
+    train = ["-m", "rl_zoo3.train", "--algo", "dsac", "--env", "Pendulum-v1", "-n", "150", "--num-threads", "1"]
+    tiny = ["-f", str(tmp_path / "logs"), "-params", "learning_starts:50", "policy_kwargs:dict(net_arch=[16])"]
+    output = run([str(python), *train, *tiny], cwd=tmp_path, env=env)
+    assert "site-packages/sb3_dsac/hyperparams/dsac.yml" in output
+    assert (tmp_path / "logs" / "dsac" / "Pendulum-v1_1" / "Pendulum-v1.zip").is_file()
