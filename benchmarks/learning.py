@@ -56,6 +56,8 @@ class Protocol:
     #: Budgets (env steps) of the report's tables
     budgets: tuple[int, ...]
     checkpoint_freq: int = 25_000
+    #: ``(protocol, row)`` of other protocols that the report shows next to this one's (same env and cadence)
+    compare_with: tuple[tuple[str, str], ...] = ()
 
 
 SAC = Row("sac", note="SB3 SAC, rl-zoo3 preset")
@@ -79,6 +81,8 @@ PROTOCOLS: dict[str, Protocol] = {
         eval_freq=1000,
         eval_episodes=5,
         budgets=(2000, 4000, 6000, 8000, 10_000),
+        # DSAC after the fix, SAC and TQC: the same runs as the learning benchmark's
+        compare_with=(("pendulum", "dsac"), ("pendulum", "sac"), ("pendulum", "tqc")),
         rows={
             "dsac-before": Row(
                 "dsac", BEFORE, "DSAC as it was (alpha lr 3e-4, delay 2, alpha from 1, 3 x 256 GELU, warm-up 100)"
@@ -93,9 +97,6 @@ PROTOCOLS: dict[str, Protocol] = {
             ),
             "lr-1e-4": Row("dsac", {**BEFORE, "learning_rate": 1e-4}, "lr 1e-3 -> 1e-4 (the plain-API default)"),
             "warmup-1000": Row("dsac", {**BEFORE, "learning_starts": 1000}, "warm-up 100 -> 1000 steps"),
-            "sac": SAC,
-            "tqc": TQC,
-            "dsac": Row("dsac", note="DSAC, rl-zoo3 preset after the fix"),
         },
     ),
     "pendulum": Protocol(
@@ -103,7 +104,7 @@ PROTOCOLS: dict[str, Protocol] = {
         n_timesteps=10_000,
         seeds=tuple(range(10)),
         eval_freq=1000,
-        eval_episodes=10,
+        eval_episodes=5,
         budgets=(2000, 4000, 6000, 10_000),
         rows={
             "dsac": Row("dsac", note="DSAC (Gaussian critic), rl-zoo3 preset"),
@@ -231,10 +232,10 @@ def report(folder: Path, protocol: str, output: Path) -> str:
     lines = [f"### {protocol}: {spec.env}, {spec.n_timesteps:,} steps, seeds {list(spec.seeds)}", ""]
     header = "| row | what it changes | " + " | ".join(f"{b:,} steps" for b in spec.budgets) + " | seeds done |"
     lines += [header, "|" + "---|" * (len(spec.budgets) + 3)]
-    for row, line in spec.rows.items():
+    for source, row, line in table_rows(protocol):
         cells, done = [], 0
         for budget in spec.budgets:
-            scores = scores_at(folder, protocol, row, budget)
+            scores = scores_at(folder, source, row, budget)
             done = max(done, len(scores))
             if len(scores) == 0:
                 cells.append("-")
@@ -242,12 +243,20 @@ def report(folder: Path, protocol: str, output: Path) -> str:
             iqm, low, high = iqm_with_ci(scores)
             cells.append(f"{iqm:.0f} [{low:.0f}, {high:.0f}]")
         if done:
-            lines.append(f"| {row} | {line.note} | " + " | ".join(cells) + f" | {done} |")
+            label = row if source == protocol else f"{row} ({source})"
+            lines.append(f"| {label} | {line.note} | " + " | ".join(cells) + f" | {done} |")
     lines += ["", "Each cell: IQM of the seeds' deterministic evaluation return [95 % stratified-bootstrap CI] (rliable).", ""]
     lines += [median_table(folder, protocol), ""]
     plot_curves(folder, protocol, output / f"learning_{protocol}.png")
     lines.append(f"![{protocol}](learning_{protocol}.png)")
     return "\n".join(lines) + "\n"
+
+
+def table_rows(protocol: str) -> list[tuple[str, str, Row]]:
+    """``(protocol of the runs, row, Row)`` of a report: the protocol's own rows, then the compared ones."""
+    spec = PROTOCOLS[protocol]
+    own = [(protocol, row, line) for row, line in spec.rows.items()]
+    return own + [(source, row, PROTOCOLS[source].rows[row]) for source, row in spec.compare_with]
 
 
 def median_table(folder: Path, protocol: str) -> str:
@@ -256,8 +265,8 @@ def median_table(folder: Path, protocol: str) -> str:
     pendulum = spec.env == "Pendulum-v1"  # the issue's bar: no seed below -400
     lines = [f"| row | median at {budget:,} | worst seed |" + (" seeds below -400 |" if pendulum else ""), "|---|---|---|"]
     lines[1] += "---|" if pendulum else ""
-    for row in spec.rows:
-        scores = scores_at(folder, protocol, row, budget)
+    for source, row, _ in table_rows(protocol):
+        scores = scores_at(folder, source, row, budget)
         if len(scores):
             cells = f"| {row} | {np.median(scores):.1f} | {scores.min():.1f} |"
             lines.append(cells + (f" {int((scores < -400).sum())} of {len(scores)} |" if pendulum else ""))
@@ -274,16 +283,16 @@ def plot_curves(folder: Path, protocol: str, path: Path) -> None:
     spec = PROTOCOLS[protocol]
     budgets = list(range(spec.eval_freq, spec.n_timesteps + 1, spec.eval_freq))
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    for row in spec.rows:
+    for source, row, line in table_rows(protocol):
         xs, iqms, lows, highs = [], [], [], []
         for budget in budgets:
-            scores = scores_at(folder, protocol, row, budget)
+            scores = scores_at(folder, source, row, budget)
             if len(scores) >= 2:
                 iqm, low, high = iqm_with_ci(scores, reps=1000)
                 xs.append(budget), iqms.append(iqm), lows.append(low), highs.append(high)
         if xs:
-            n = len(scores_at(folder, protocol, row, xs[-1]))
-            style = "--" if spec.rows[row].algo != "dsac" else "-"
+            n = len(scores_at(folder, source, row, xs[-1]))
+            style = "--" if line.algo != "dsac" else "-"
             (handle,) = ax.plot(xs, iqms, style, label=f"{row} ({n} seeds)")
             ax.fill_between(xs, lows, highs, alpha=0.15, color=handle.get_color())
     ax.set_xlabel("env steps")

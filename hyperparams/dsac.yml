@@ -1,7 +1,8 @@
 # DSAC hyperparameters for rl-zoo3 (`python -m rl_zoo3.train --algo dsac --env <id>`).
 #
-# MuJoCo tasks without a paper result run the DSAC-T baseline with the DSAC-T reference
-# settings (the DSAC defaults) and a 1e4-step warm-up. Humanoid and Swimmer carry the paper's
+# MuJoCo tasks without a paper result run the DSAC-T baseline with the DSAC defaults (DSAC-T's
+# networks and losses, SB3 SAC's update schedule: lr 3e-4, policy_delay 1) and the 1e4-step
+# warm-up of rl-zoo3's SAC and TQC presets. Humanoid and Swimmer carry the paper's
 # Table 2 set (5 x 256 GELU, buffer 5e5, batch 256, gamma 0.99, policy delay 2, tau 0.001,
 # reward scale 0.2, clip bound 10, 6 actor envs) with its best variant, the exponential
 # variance-adaptive controller, as a YAML callback. The other four variants of the paper are
@@ -13,13 +14,14 @@ Pendulum-v1:
   policy: 'MlpPolicy'
   learning_rate: !!float 1e-3
 
-# DSAC-T reference settings (DSAC-v2 / GOPS MuJoCo scripts)
+# As rl-zoo3's SAC and TQC "mujoco-defaults"
 mujoco-defaults: &mujoco-defaults
   n_timesteps: !!float 1e6
   policy: 'MlpPolicy'
   learning_starts: 10000
 
-# The paper's Table 2
+# The paper's Table 2, with the DSAC-T reference's learning rates (Table 2 gives none) and its
+# tau_b = tau (the DSAC default tau_b=None)
 paper-table-2: &paper-table-2
   n_timesteps: !!float 1.5e6
   policy: 'MlpPolicy'
@@ -27,6 +29,8 @@ paper-table-2: &paper-table-2
   buffer_size: 500000
   batch_size: 256
   gamma: 0.99
+  learning_rate: !!float 1e-4
+  ent_coef_learning_rate: !!float 3e-4
   policy_delay: 2
   tau: 0.001
   reward_scale: 0.2
@@ -42,9 +46,16 @@ paper-table-2: &paper-table-2
         initial_alpha: 0.2
         v_low: 0.05
         v_high: 0.5
+        # V relative to its value at the first epoch after learning starts (README, "The scale of V")
+        variance_scale: relative
 
-Humanoid-v4: *paper-table-2
-Humanoid-v5: *paper-table-2
+# Humanoid's actions are bounded by +-0.4: the reference's target entropy -dim(A) is in those units
+Humanoid-v4:
+  <<: *paper-table-2
+  target_entropy: reference
+Humanoid-v5:
+  <<: *paper-table-2
+  target_entropy: reference
 Swimmer-v4: *paper-table-2
 Swimmer-v5: *paper-table-2
 
@@ -56,3 +67,5 @@ Hopper-v4: *mujoco-defaults
 Hopper-v5: *mujoco-defaults
 Walker2d-v4: *mujoco-defaults
 Walker2d-v5: *mujoco-defaults
+InvertedDoublePendulum-v4: *mujoco-defaults
+InvertedDoublePendulum-v5: *mujoco-defaults

@@ -49,21 +49,20 @@ class DSAC(OffPolicyAlgorithm):
 
     ``critic_type="gaussian"``: DSAC-T, Duan et al. 2023, https://arxiv.org/abs/2310.05858 ; twin
     Gaussian critics, expected-value substitution for the mean target, a clipped sampled target
-    for the variance, variance-based loss weighting, and delayed actor updates.
+    for the variance, variance-based loss weighting, and (``policy_delay=2``) delayed actor updates.
     ``critic_type="quantile"``: Ma et al. 2020, https://arxiv.org/abs/2004.14547 ; twin quantile
     critics trained with the quantile Huber loss against per-quantile twin-minimum targets (or
     TQC's truncation), and risk-sensitive actor objectives. Both names are "DSAC". The variance-adaptive
     entropy controllers of "Distributional Soft Actor-Critic with Adaptive Entropy Regularization"
-    drive ``alpha`` through :meth:`set_ent_coef` and read :attr:`update_stats`.
+    drive alpha through :attr:`temperature` and read :attr:`update_stats`.
 
-    Defaults and their source (DSAC-v2 / GOPS MuJoCo training scripts unless noted):
-    ``learning_rate=1e-4`` (value and policy), ``ent_coef_learning_rate=3e-4``, ``tau=0.005``,
-    ``gamma=0.99``, ``batch_size=256``, ``buffer_size=1e6``, ``policy_delay=2``, ``tau_b=0.005``,
-    networks 3 x 256 GELU (:class:`~sb3_dsac.dsac.policies.DSACPolicy`), target entropy ``-dim(A)``.
-    SB3 conventions instead of the reference: ``ent_coef="auto"`` starts at 1.0 (the reference's
-    ``log_alpha = 1`` starts at e), ``learning_starts=100`` (reference: 1e4), ``reward_scale=1``
-    (the DSAC-v2 MuJoCo scripts use 1, GOPS 0.2), and the target action comes from the current
-    policy, as in SB3 SAC (the reference keeps a Polyak-averaged target policy).
+    Defaults: the DSAC-T reference's networks (3 x 256 GELU), ``tau=0.005``, ``gamma=0.99``,
+    ``batch_size=256``, ``buffer_size=1e6``, target entropy ``-dim(A)``, and SB3 SAC's update schedule
+    at one gradient step per env step: ``learning_rate=3e-4``, alpha learned at the same rate, actor,
+    alpha and target critics every step (``policy_delay=1``; DSAC-T's delayed update is
+    ``policy_delay=2``). At equal env steps the reference's schedule (lr 1e-4, alpha lr 3e-4, delay 2)
+    learns 2 000 steps later than SAC on Pendulum-v1 (``docs/results/ablation_pendulum.md``). The
+    README's "Defaults and where they come from" table lists every default with its source.
 
     :param policy: The policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy)
     :param env: The environment to learn from (if registered in Gym, can be str)
@@ -82,26 +81,34 @@ class DSAC(OffPolicyAlgorithm):
     :param n_steps: n-step returns (``NStepReplayBuffer``); its per-transition discounts are honoured
     :param ent_coef: Entropy coefficient alpha: a float (fixed), ``"auto"`` (learned, starting at 1)
         or ``"auto_<x>"`` (learned, starting at x)
-    :param ent_coef_learning_rate: Adam learning rate of the learned entropy coefficient
-    :param target_entropy: Target entropy of the learned coefficient, ``"auto"`` = ``-dim(A)``
+    :param ent_coef_learning_rate: Adam learning rate of the learned entropy coefficient; None: the
+        initial ``learning_rate``, as SB3 SAC
+    :param target_entropy: Target entropy of the learned coefficient: ``"auto"`` = ``-dim(A)`` in SB3's
+        squashed [-1, 1] action units (SB3 SAC), ``"reference"`` = ``-dim(A)`` in the environment's
+        action units (the DSAC-T reference), i.e. ``-dim(A) - sum log((high - low) / 2)``, or a float
     :param policy_delay: The critics step every gradient step; the actor, alpha and the target
         critics every ``policy_delay`` gradient steps
     :param reward_scale: Rewards are multiplied by this inside the update (the buffer keeps raw rewards)
     :param critic_type: ``"gaussian"`` (DSAC-T) or ``"quantile"`` (Ma et al. 2020)
-    :param n_quantiles: Quantiles per critic (quantile critic)
+    :param n_quantiles: Quantiles per critic (quantile critic); None: ``policy_kwargs["n_quantiles"]``
+        (TQC's spelling) or 25
     :param top_quantiles_to_drop: Quantile critic only: None takes the per-quantile twin minimum in
         the target; an integer k pools the critics' quantiles and drops the top k per critic (TQC)
     :param risk: Actor objective: ``"neutral"``, ``"cvar_<eta>"``, ``"wang_<eta>"`` or ``"mean_std_<lambda>"``
         (see :mod:`sb3_dsac.common.risk`); every measure has a closed form for the Gaussian critic
     :param clip_bound: Clipping boundary b of the sampled target: ``"adaptive"`` (``b_i = 3 sigma_bar_i``,
         DSAC-T) or a positive float (fixed, the older DSAC's ``b = 10``)
-    :param tau_b: Smoothing coefficient of the running mean ``sigma_bar`` of each critic's std
+    :param tau_b: Smoothing coefficient of the running mean ``sigma_bar`` of each critic's std; None:
+        ``tau``, as the DSAC-T reference (``tau_b = kwargs.get("tau_b", tau)``)
+    :param critic_loss: Gaussian critic: ``"dsac-t"`` (the DSAC-T paper's loss) or ``"dsac-t-2025"``
+        (the reference's July-2025 revision, see :func:`~sb3_dsac.common.gaussian.gaussian_critic_loss_2025`)
     :param alpha_controller: Optional ``dict(kind=..., **kwargs)`` of a :mod:`sb3_dsac.callbacks`
         controller (kinds: ``linear_decay``, ``exponential_decay``, ``linear_adaptive``,
         ``exponential_adaptive``, ``multiplicative``) that :meth:`learn` attaches to every run, for
         example ``dict(kind="exponential_adaptive", beta=0.5, v_low=0.05, v_high=0.5)``. As a
-        constructor argument it is saved with the model and reachable by rl-zoo3's Optuna sampler;
-        it replaces (with a warning) any controller callback given to :meth:`learn`.
+        constructor argument it is saved with the model and reachable by rl-zoo3's Optuna sampler.
+        A second controller passed to :meth:`learn` is refused (rl-zoo3's YAML callback merges into
+        it: :class:`sb3_dsac.zoo.ZooDSAC`).
     :param update_stats_window: How many gradient steps :attr:`update_stats` keeps
     :param check_inputs: Refuse (``ValueError``) observations and rewards with NaN or inf from the
         environment. Non-finite losses always stop training with a ``FloatingPointError`` that
@@ -116,6 +123,7 @@ class DSAC(OffPolicyAlgorithm):
     :param seed: Seed of the pseudo random generators
     :param device: Device (cpu, cuda, ...), ``"auto"`` uses a GPU when there is one
     :param _init_setup_model: Whether to build the networks at creation
+    :param top_quantiles_to_drop_per_net: TQC's spelling of ``top_quantiles_to_drop``
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
@@ -130,7 +138,7 @@ class DSAC(OffPolicyAlgorithm):
         self,
         policy: str | type[DSACPolicy],
         env: GymEnv | str,
-        learning_rate: float | Callable[[float], float] = 1e-4,
+        learning_rate: float | Callable[[float], float] = 3e-4,
         buffer_size: int = 1_000_000,
         learning_starts: int = 100,
         batch_size: int = 256,
@@ -144,9 +152,9 @@ class DSAC(OffPolicyAlgorithm):
         optimize_memory_usage: bool = False,
         n_steps: int = 1,
         ent_coef: str | float = "auto",
-        ent_coef_learning_rate: float | None = 3e-4,
+        ent_coef_learning_rate: float | None = None,
         target_entropy: str | float = "auto",
-        policy_delay: int = 2,
+        policy_delay: int = 1,
         reward_scale: float = 1.0,
         critic_type: str = "gaussian",
         n_quantiles: int | None = None,
