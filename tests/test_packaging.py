@@ -17,14 +17,17 @@ def run(command: list[str], **kwargs) -> str:
     return result.stdout + result.stderr
 
 
-def fresh_venv(folder: Path) -> Path:
+def fresh_venv_with(folder: Path, package: Path) -> Path:
     """
-    A new venv whose own site-packages is empty; the dependencies (torch, SB3, rl-zoo3, ...) come
-    from this interpreter's site-packages through a plain path entry, which does not run that
-    folder's ``.pth`` files, so an editable sb3-dsac there stays invisible.
+    A new venv with ``package`` installed in its own site-packages, and then the dependencies
+    (torch, SB3, rl-zoo3, ...) of this interpreter appended through a plain path entry. Such an
+    entry does not run that folder's ``.pth`` files, and it comes after the venv's own folder, so
+    an sb3-dsac installed here (editable or not) stays invisible there.
     """
     run([sys.executable, "-m", "venv", "--without-pip", str(folder)])
     python = folder / "bin" / "python"
+    # An sdist is built in pip's isolated build env (setuptools from the package index)
+    run([sys.executable, "-m", "pip", "--python", str(python), "install", "--no-deps", str(package)])
     site = run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"]).strip()
     Path(site, "_dependencies.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     return python
@@ -40,8 +43,7 @@ def dist(tmp_path_factory) -> Path:
 @pytest.mark.parametrize("artifact", ["*.whl", "*.tar.gz"])
 def test_a_fresh_venv_installs_the_package_and_runs_rl_zoo3_with_it(tmp_path, dist, artifact):
     (package,) = dist.glob(artifact)
-    python = fresh_venv(tmp_path / "venv")
-    run([sys.executable, "-m", "pip", "--python", str(python), "install", "--no-deps", "--no-build-isolation", str(package)])
+    python = fresh_venv_with(tmp_path / "venv", package)
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "SB3_DSAC_NO_ZOO_REGISTRATION")}
     where = run(
         [str(python), "-c", "import sb3_dsac, sb3_dsac.zoo; print(sb3_dsac.__file__, sb3_dsac.zoo.default_config_path())"],

@@ -69,18 +69,17 @@ def test_record_video_writes_an_mp4(tmp_path):
 
 def test_enjoy_and_record_video_wrappers_work_without_the_start_up_hook(tmp_path):
     off = {"SB3_DSAC_NO_ZOO_REGISTRATION": "1"}
-    run(["-m", "sb3_dsac.train", "--algo", "dsac", "--env", "Pendulum-v1", "-n", "100", "-f", "logs", *TINY], tmp_path, off)
-    result = run(
-        ["-m", "sb3_dsac.enjoy", "--algo", "dsac", "--env", "Pendulum-v1", "-f", "logs", "-n", "200", "--no-render"],
-        tmp_path,
-        off,
-    )
-    assert "Episode Reward" in result.stdout or "Mean reward" in result.stdout, result.stdout[-2000:]
+    no_updates = ["--num-threads", "1", "-params", "n_envs:1", "buffer_size:1000"]
     run(
-        ["-m", "sb3_dsac.record_video", "--algo", "dsac", "--env", "Pendulum-v1", "-f", "logs", "-n", "20", "-o", "video"],
+        ["-m", "sb3_dsac.train", "--algo", "dsac", "--env", "Swimmer-v4", "-n", "100", "-f", "logs", *no_updates],
         tmp_path,
         off,
     )
+    enjoy = ["-m", "sb3_dsac.enjoy", "--algo", "dsac", "--env", "Swimmer-v4", "-f", "logs", "-n", "1000", "--no-render"]
+    result = run(enjoy, tmp_path, off)
+    assert "Episode Reward" in result.stdout or "Mean reward" in result.stdout, result.stdout[-2000:]
+    video = ["-m", "sb3_dsac.record_video", "--algo", "dsac", "--env", "Swimmer-v4", "-f", "logs", "-n", "20", "-o", "video"]
+    run(video, tmp_path, off)
     videos = list((tmp_path / "video").glob("*.mp4"))
     assert len(videos) == 1 and videos[0].stat().st_size > 1000
 
@@ -196,9 +195,8 @@ def env_entries() -> list[str]:
 
 
 def test_the_yaml_lists_the_paper_and_mujoco_tasks():
-    expected = {"Pendulum-v1"} | {
-        f"{task}-v{v}" for task in ["Humanoid", "Swimmer", "HalfCheetah", "Ant", "Hopper", "Walker2d"] for v in (4, 5)
-    }
+    tasks = ["Humanoid", "Swimmer", "HalfCheetah", "Ant", "Hopper", "Walker2d", "InvertedDoublePendulum"]
+    expected = {"Pendulum-v1"} | {f"{task}-v{v}" for task in tasks for v in (4, 5)}
     assert set(env_entries()) == expected
 
 
