@@ -41,7 +41,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "exp-adaptive": dict(algo="dsac", params=dict(callback=None, alpha_controller=dict(
         kind="exponential_adaptive", beta=1.0, variance_source="reward", initial_alpha=0.2))),
     "exp-decay": dict(algo="dsac", params=dict(callback=None, alpha_controller=dict(
-        kind="exponential_decay", decay_rate=2e-6, variance_source="reward", initial_alpha=0.2))),
+        kind="exponential_decay", decay_rate=1.5e-3, variance_source="reward", initial_alpha=0.2))),
     "lin-adaptive": dict(algo="dsac", params=dict(callback=None, alpha_controller=dict(
         kind="linear_adaptive", beta=0.1, variance_source="reward", initial_alpha=0.2))),
     "lin-decay": dict(algo="dsac", params=dict(callback=None, alpha_controller=dict(
