@@ -314,6 +314,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("-f", "--folder", default="logs/learning")
     parser.add_argument("-o", "--output", default="docs/results")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--markdown", default=None, help="report: also write the tables to <output>/<this name>")
+    parser.add_argument("--title", default="Learning benchmark", help="report: the heading of the markdown file")
+    parser.add_argument("--preamble", default="", help="report: text under the heading (what ran, on which commit)")
     args = parser.parse_args(argv)
     folder = Path(args.folder)
     todo = points(args.protocols, args.rows, args.seeds)
@@ -332,8 +335,11 @@ def main(argv: list[str] | None = None) -> None:
     else:
         output = Path(args.output)
         output.mkdir(parents=True, exist_ok=True)
-        for protocol in args.protocols:
-            print(report(folder, protocol, output))
+        sections = [report(folder, protocol, output) for protocol in args.protocols]
+        text = f"# {args.title}\n\n" + (args.preamble.strip() + "\n\n" if args.preamble else "") + "\n".join(sections)
+        print(text)
+        if args.markdown:
+            (output / args.markdown).write_text(text)
 
 
 if __name__ == "__main__":

@@ -315,6 +315,10 @@ BAD_PARAMETERS = [
     (LinearDecayAlpha, dict(gamma_decay=-0.1), "gamma_decay must be a finite float >= 0"),
     (ExponentialDecayAlpha, dict(decay_rate=-1.0), "decay_rate must be a finite float >= 0"),
     (LinearDecayAlpha, dict(initial_alpha=-1.0), "initial_alpha must be a finite float > 0"),
+    (LinearAdaptiveAlpha, dict(variance_scale="log"), r"variance_scale must be one of \('relative', 'absolute'\)"),
+    (LinearAdaptiveAlpha, dict(adjust_during_warmup=1), "adjust_during_warmup must be True or False"),
+    (LinearAdaptiveAlpha, dict(clamp_warning_epochs=0), "clamp_warning_epochs must be an integer >= 1"),
+    (ExponentialDecayAlpha, dict(form="cosine"), r"form must be one of \('plain', 'compounding'\)"),
 ]
 
 
