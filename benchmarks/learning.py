@@ -282,8 +282,9 @@ def plot_curves(folder: Path, protocol: str, path: Path) -> None:
 
     spec = PROTOCOLS[protocol]
     budgets = list(range(spec.eval_freq, spec.n_timesteps + 1, spec.eval_freq))
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    for source, row, line in table_rows(protocol):
+    fig, ax = plt.subplots(figsize=(10, 4.8))
+    colours = plt.get_cmap("tab20").colors
+    for index, (source, row, line) in enumerate(table_rows(protocol)):
         xs, iqms, lows, highs = [], [], [], []
         for budget in budgets:
             scores = scores_at(folder, source, row, budget)
@@ -293,12 +294,14 @@ def plot_curves(folder: Path, protocol: str, path: Path) -> None:
         if xs:
             n = len(scores_at(folder, source, row, xs[-1]))
             style = "--" if line.algo != "dsac" else "-"
-            (handle,) = ax.plot(xs, iqms, style, label=f"{row} ({n} seeds)")
-            ax.fill_between(xs, lows, highs, alpha=0.15, color=handle.get_color())
+            colour = colours[(2 * index) % 20 + (2 * index) // 20]
+            name = row if source == protocol else f"{row} ({source})"
+            ax.plot(xs, iqms, style, color=colour, label=f"{name}, {n} seeds")
+            ax.fill_between(xs, lows, highs, alpha=0.12, color=colour)
     ax.set_xlabel("env steps")
     ax.set_ylabel("evaluation return (IQM over seeds)")
     ax.set_title(f"{spec.env}: IQM and 95 % bootstrap CI")
-    ax.legend(fontsize=7, ncol=2)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
