@@ -186,3 +186,17 @@ def test_each_critic_loss_trains_the_mean_to_the_terminal_reward(silent_logger, 
     with th.no_grad():
         mean, _ = model.returns.moments(model.critic(obs, th.as_tensor(model.replay_buffer.actions[:256, 0])))
     assert mean.mean().item() == pytest.approx(0.5, abs=0.03)
+
+
+def test_the_critic_loss_choice_is_saved_and_loaded(tmp_path):
+    from sb3_dsac import DSAC
+    from sb3_dsac.common.gaussian import gaussian_critic_loss_2025 as loss_2025
+
+    model = DSAC(
+        "MlpPolicy", "Pendulum-v1", critic_loss="dsac-t-2025", tau=0.02, learning_starts=50, policy_kwargs=dict(net_arch=[8])
+    )
+    model.learn(80)
+    model.save(tmp_path / "model.zip")
+    loaded = DSAC.load(tmp_path / "model.zip")
+    assert loaded.critic_loss == "dsac-t-2025" and loaded.returns.loss_fn is loss_2025
+    assert loaded.tau_b is None and loaded.tau == 0.02
