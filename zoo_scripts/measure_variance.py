@@ -7,9 +7,11 @@ Trains DSAC with the env's rl-zoo3 preset (``hyperparams/dsac.yml``) as the DSAC
 controller: alpha follows the dual update) and, at every epoch of ``--epoch-length`` env steps
 after learning starts, computes ``V`` of each source over the last ``--window`` values exactly as
 the controllers do (:func:`sb3_dsac.callbacks.population_variance` for ``"reward"`` and
-``"critic_loss"``, the window mean for ``"return"``), in absolute units and relative to the first
-epoch. Writes ``variance_<env>.json`` (every epoch) and prints a markdown table of the medians over
-the first and the last ``--span`` epochs.
+``"critic_loss"``, the window mean for ``"return"``), in absolute units, relative to the first
+epoch (``variance_scale="relative"``), and over the window's mean square (``V / mean(X^2)``, in
+[0, 1]; for ``"return"``: ``mean(sigma^2) / (mean(sigma^2) + mean(mu)^2)``), a candidate scale.
+Writes ``variance_<env>.json`` (every epoch) and prints a markdown table of the medians over the
+first and the last ``--span`` epochs.
 """
 
 import argparse
@@ -31,6 +33,7 @@ class SignalRecorder(BaseCallback):
         super().__init__()
         self.window, self.epoch_length = window, epoch_length
         self.signals = {source: deque(maxlen=window) for source in VARIANCE_SOURCES}
+        self.q_means: deque[float] = deque(maxlen=window)
         self.epochs: list[dict[str, float]] = []
         self.seen_updates, self.epoch_start = 0, None
 
@@ -42,8 +45,12 @@ class SignalRecorder(BaseCallback):
     def _on_rollout_end(self) -> None:
         stats, n_new = self.model.update_stats, self.model._n_updates - self.seen_updates
         self.seen_updates = self.model._n_updates
-        for source, history in (("return", stats.return_variance), ("critic_loss", stats.critic_loss)):
-            self.signals[source].extend(list(history)[-n_new:] if n_new > 0 else [])
+        for signal, history in (
+            (self.signals["return"], stats.return_variance),
+            (self.signals["critic_loss"], stats.critic_loss),
+            (self.q_means, stats.q_mean),
+        ):
+            signal.extend(list(history)[-n_new:] if n_new > 0 else [])
         if self.model.num_timesteps <= self.model.learning_starts:
             return
         if self.epoch_start is None:
@@ -54,6 +61,10 @@ class SignalRecorder(BaseCallback):
         row = {"step": self.model.num_timesteps, "alpha": self.model.ent_coef_value}
         for source, values in self.signals.items():
             row[source] = float(np.mean(values)) if source == "return" else population_variance(values)
+            mean_square = (
+                row[source] + float(np.mean(self.q_means)) ** 2 if source == "return" else float(np.mean(np.square(values)))
+            )
+            row[f"{source}_over_mean_square"] = row[source] / max(mean_square, 1e-12)
         self.epochs.append(row)
 
 
@@ -64,14 +75,20 @@ def table(env_id: str, epochs: list[dict[str, float]], span: int) -> str:
         f"{env_id}: early = epochs ending at {first[0]['step']:,}-{first[-1]['step']:,} env steps, "
         f"late = {last[0]['step']:,}-{last[-1]['step']:,}; relative = divided by the first epoch's V.",
         "",
-        "| env | source | V early | V late | V early, relative | V late, relative |",
-        "|---|---|---|---|---|---|",
+        "| env | source | V early | V late | relative, early | relative, late | V / mean square, early "
+        "| V / mean square, late |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for source in VARIANCE_SOURCES:
         reference = epochs[0][source]
         early = float(np.median([e[source] for e in first]))
         late = float(np.median([e[source] for e in last]))
-        lines.append(f"| {env_id} | {source} | {early:.4g} | {late:.4g} | {early / reference:.3g} | {late / reference:.3g} |")
+        ms_early = float(np.median([e[f"{source}_over_mean_square"] for e in first]))
+        ms_late = float(np.median([e[f"{source}_over_mean_square"] for e in last]))
+        lines.append(
+            f"| {env_id} | {source} | {early:.4g} | {late:.4g} | {early / reference:.3g} | {late / reference:.3g} "
+            f"| {ms_early:.3g} | {ms_late:.3g} |"
+        )
     return "\n".join(lines) + "\n"
 
 

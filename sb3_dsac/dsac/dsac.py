@@ -41,6 +41,13 @@ class UpdateStatistics:
         self.return_variance: deque[float] = deque(maxlen=maxlen)
         #: Critic loss, one per update
         self.critic_loss: deque[float] = deque(maxlen=maxlen)
+        #: Batch mean of the predicted return mean (mean over the critics), one per update
+        self.q_mean: deque[float] = deque(maxlen=maxlen)
+
+    def extend_from(self, other: "UpdateStatistics") -> None:
+        """Append another history's values (a resized window keeps the newest)."""
+        for name in ("return_variance", "critic_loss", "q_mean"):
+            getattr(self, name).extend(getattr(other, name, ()))
 
 
 class DSAC(OffPolicyAlgorithm):
@@ -327,10 +334,10 @@ class DSAC(OffPolicyAlgorithm):
     def _setup_model(self) -> None:
         # Again here: DSAC.load(path, **kwargs) and rl-zoo3's --trained-agent set arguments after __init__
         self._check_arguments()
-        if self.update_stats.critic_loss.maxlen != self.update_stats_window:
+        # A new window size, or a history saved by 0.1.0 (without q_mean): rebuilt, keeping the values
+        if self.update_stats.critic_loss.maxlen != self.update_stats_window or not hasattr(self.update_stats, "q_mean"):
             old, self.update_stats = self.update_stats, UpdateStatistics(self.update_stats_window)
-            self.update_stats.critic_loss.extend(old.critic_loss)
-            self.update_stats.return_variance.extend(old.return_variance)
+            self.update_stats.extend_from(old)
         super()._setup_model()
         self._create_aliases()
         self.batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
@@ -487,6 +494,7 @@ class DSAC(OffPolicyAlgorithm):
         stats = CriticStats(*critic_stats.T)
         self.update_stats.critic_loss.extend(stats.critic_loss.tolist())
         self.update_stats.return_variance.extend(stats.return_variance.tolist())
+        self.update_stats.q_mean.extend(stats.q_mean.tolist())
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/ent_coef", float(np.mean(stats.ent_coef)))
         self.logger.record("train/critic_loss", float(np.mean(stats.critic_loss)))
