@@ -10,7 +10,7 @@ one line in :data:`sb3_dsac.common.critic_types.CRITIC_TYPES`.
 """
 
 from abc import ABC, abstractmethod
-from typing import Any, ClassVar, NamedTuple
+from typing import ClassVar, NamedTuple
 
 import torch as th
 
@@ -60,9 +60,6 @@ class ReturnDistribution(ABC):
 
     #: DSAC arguments this type takes (its ``__init__`` keywords)
     options: ClassVar[tuple[str, ...]] = ()
-
-    def __init__(self, **options: Any) -> None:
-        del options
 
     @staticmethod
     @abstractmethod

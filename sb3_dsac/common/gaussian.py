@@ -164,7 +164,6 @@ class GaussianReturns(ReturnDistribution):
     options: ClassVar[tuple[str, ...]] = ("clip_bound", "critic_loss")
 
     def __init__(self, clip_bound: str | float = "adaptive", critic_loss: str = "dsac-t") -> None:
-        super().__init__()
         if critic_loss not in CRITIC_LOSSES:
             raise ValueError(f"critic_loss must be one of {CRITIC_LOSSES} with the Gaussian critic, got {critic_loss!r}")
         self.clip_bound = clip_bound

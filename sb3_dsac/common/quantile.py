@@ -95,7 +95,6 @@ class QuantileReturns(ReturnDistribution):
     options: ClassVar[tuple[str, ...]] = ("n_quantiles", "top_quantiles_to_drop")
 
     def __init__(self, n_quantiles: int = 25, top_quantiles_to_drop: int | None = None) -> None:
-        super().__init__()
         if not is_positive_int(n_quantiles) or n_quantiles < 2:
             raise ValueError(f"n_quantiles must be an integer >= 2, got {n_quantiles!r}")
         if top_quantiles_to_drop is not None and not (
