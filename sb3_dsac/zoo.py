@@ -24,7 +24,7 @@ from typing import Any
 from stable_baselines3.common.callbacks import CallbackList
 from stable_baselines3.common.type_aliases import MaybeCallback
 
-from sb3_dsac.callbacks import BASE_PARAMS, CONTROLLERS, AlphaController
+from sb3_dsac.callbacks import BASE_PARAMS, CONTROLLERS, AlphaController, make_alpha_controller
 from sb3_dsac.dsac.dsac import DSAC
 
 #: The Optuna-sampled controllers: the two variance-adaptive rules that use beta and the band.
@@ -108,8 +108,6 @@ class ZooDSAC(DSAC):
     def _make_alpha_controller(self) -> AlphaController | None:
         if self.alpha_controller is None:
             return None
-        from sb3_dsac.callbacks import make_alpha_controller
-
         inherited = getattr(self, "_inherited_controller_config", {})
         return make_alpha_controller({**inherited, **self.alpha_controller})
 
