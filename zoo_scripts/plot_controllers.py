@@ -1,12 +1,14 @@
 """
-What each alpha controller does on a short Pendulum-v1 run: alpha and the measured variance V per epoch.
+What each alpha controller does on one env with its rl-zoo3 preset: alpha, V and the band per epoch.
 
-    python zoo_scripts/plot_controllers.py --timesteps 5000 --output docs/images/controllers.png
+    python -m zoo_scripts.plot_controllers --env Swimmer-v4 --timesteps 60000 --output docs/images/controllers.png
 
-Every controller runs on the same seed with DSAC (``--reward-scale``, default 0.2 as the paper's
-Table 2), ``variance_source`` as given (default: the predicted return variance). The DSAC-T baseline
-(dual temperature update) is drawn for reference. One row per controller: alpha (left axis) and
-V with the band [V_low, V_high] (right axis, log scale).
+Every variant of ``zoo_scripts.grid`` (the DSAC-T baseline and the paper's four controllers, as
+the grid and ``hyperparams/dsac.yml`` configure them: the Table 2 set on Swimmer and Humanoid, the
+reward signal, ``variance_scale`` as the preset gives it) trains on the same seed. One row per
+variant: alpha (left axis) and the controller's ``V`` with the band ``[V_low, V_high]`` (right axis,
+log scale); the baseline row shows its learned alpha. Each row's title gives the share of epochs
+in the band and the longest run of epochs at a clamp.
 """
 
 import argparse
@@ -21,91 +23,98 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_dsac import DSAC
-from sb3_dsac.callbacks import (
-    AlphaController,
-    ExponentialAdaptiveAlpha,
-    ExponentialDecayAlpha,
-    LinearAdaptiveAlpha,
-    LinearDecayAlpha,
-    MultiplicativeAlpha,
-)
+from sb3_dsac.callbacks import alpha as alpha_module
+from zoo_scripts.grid import PAPER_VARIANTS, VARIANTS
 
 
 class EpochRecorder(BaseCallback):
-    """Records ``(timestep, alpha, V)`` at each of the controller's epochs, or alpha every ``every`` steps."""
+    """``(env step, alpha, V, at a clamp)`` at each of the model's controller epochs, or alpha every ``every`` steps."""
 
-    def __init__(self, controller: AlphaController | None, every: int = 250):
+    def __init__(self, every: int):
         super().__init__()
-        self.controller = controller
         self.every = every
-        self.rows: list[tuple[int, float, float]] = []
+        self.rows: list[tuple[int, float, float, bool]] = []
         self._last_epoch = 0
 
+    def _on_training_start(self) -> None:
+        self.rows.append((self.num_timesteps, self.model.ent_coef_value, float("nan"), False))
+
     def _on_step(self) -> bool:
-        if self.controller is None and self.num_timesteps % self.every == 0:
-            variance = np.mean(list(self.model.update_stats.return_variance)[-self.every :] or [np.nan])
-            self.rows.append((self.num_timesteps, self.model.ent_coef_value, float(variance)))
+        if self.model.alpha_controller is None and self.num_timesteps % self.every == 0:
+            self.rows.append((self.num_timesteps, self.model.ent_coef_value, float("nan"), False))
         return True
 
     def _on_rollout_end(self) -> None:
-        if self.controller is not None and self.controller.state["epoch"] != self._last_epoch:
-            self._last_epoch = self.controller.state["epoch"]
-            self.rows.append((self.num_timesteps, self.controller.state["alpha"], self.controller.state["variance"]))
+        state = self.model.alpha_controller_state
+        if state and state["epoch"] != self._last_epoch:
+            self._last_epoch = state["epoch"]
+            self.rows.append((self.num_timesteps, state["alpha"], state["variance"], state["epochs_at_clamp"] > 0))
 
 
-def controllers(source: str, epoch_length: int) -> dict[str, AlphaController | None]:
-    common: dict[str, Any] = dict(variance_source=source, epoch_length=epoch_length, window=epoch_length, initial_alpha=0.2)
-    return {
-        "DSAC-T baseline (dual update)": None,
-        "linear decay (eq. 17)": LinearDecayAlpha(gamma_decay=0.01, **common),
-        "exponential decay (eq. 18)": ExponentialDecayAlpha(decay_rate=0.02, **common),
-        "linear adaptive (eq. 19)": LinearAdaptiveAlpha(beta=0.05, **common),
-        "exponential adaptive (eq. 20)": ExponentialAdaptiveAlpha(beta=0.5, **common),
-        "multiplicative (Algorithm 1)": MultiplicativeAlpha(beta_decay=0.9, beta_inc=1.1, **common),
-    }
+def train(env_id: str, variant: str, timesteps: int, seed: int, folder: str, every: int) -> tuple[Any, EpochRecorder]:
+    """One variant through rl-zoo3's ExperimentManager, as the grid builds it."""
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    manager = ExperimentManager(
+        argparse.Namespace(algo="dsac", env=env_id, seed=seed), "dsac", env_id, os.path.join(folder, variant),
+        n_timesteps=timesteps, hyperparams=dict(VARIANTS[variant]["params"]), seed=seed, verbose=0,
+    )  # fmt: skip
+    model, _ = manager.setup_experiment()
+    recorder = EpochRecorder(every)
+    model.learn(timesteps, callback=recorder)
+    return model, recorder
 
 
-def main() -> None:
+def longest_run(flags: np.ndarray) -> int:
+    longest = current = 0
+    for flag in flags:
+        current = current + 1 if flag else 0
+        longest = max(longest, current)
+    return longest
+
+
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--timesteps", type=int, default=5000)
-    parser.add_argument("--epoch-length", type=int, default=250)
-    parser.add_argument("--variance-source", default="return", choices=["return", "reward", "critic_loss"])
-    parser.add_argument("--reward-scale", type=float, default=0.2)
+    parser.add_argument("--env", default="Swimmer-v4")
+    parser.add_argument("--timesteps", type=int, default=60_000)
+    parser.add_argument("--variants", nargs="+", default=PAPER_VARIANTS, choices=PAPER_VARIANTS)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--folder", default="logs/controllers", help="rl-zoo3 run folders")
     parser.add_argument("--output", default="docs/images/controllers.png")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     th.set_num_threads(1)
 
-    runs = controllers(args.variance_source, args.epoch_length)
-    fig, axes = plt.subplots(len(runs), 1, figsize=(8, 2.2 * len(runs)), sharex=True)
-    for ax, (name, controller) in zip(axes, runs.items(), strict=True):
-        model = DSAC(
-            "MlpPolicy",
-            "Pendulum-v1",
-            learning_rate=1e-3,
-            reward_scale=args.reward_scale,
-            seed=args.seed,
-            policy_kwargs=dict(net_arch=[64, 64]),
-        )
-        recorder = EpochRecorder(controller, every=args.epoch_length)
-        callbacks = [recorder] if controller is None else [controller, recorder]
-        model.learn(args.timesteps, callback=callbacks)
-        steps, alphas, variances = np.array(recorder.rows).T
+    from sb3_dsac.zoo import register_rl_zoo3
+
+    register_rl_zoo3()
+    fig, axes = plt.subplots(len(args.variants), 1, figsize=(9, 2.3 * len(args.variants)), sharex=True, squeeze=False)
+    for ax, variant in zip(axes[:, 0], args.variants, strict=True):
+        model, recorder = train(args.env, variant, args.timesteps, args.seed, args.folder, every=1000)
+        steps, alphas, variances, clamped = (np.array(column) for column in zip(*recorder.rows, strict=True))
         ax.plot(steps, alphas, color="tab:blue", marker=".", label="alpha")
         ax.set_ylabel("alpha", color="tab:blue")
-        ax.set_title(name, fontsize=10)
-        twin = ax.twinx()
-        twin.plot(steps, variances, color="tab:red", marker=".", label="V")
-        low, high = (0.05, 0.5) if controller is None else (controller.v_low, controller.v_high)
-        twin.axhspan(low, high, color="tab:green", alpha=0.15, label="[V_low, V_high]")
-        twin.set_yscale("log")
-        finite = variances[np.isfinite(variances)]
-        twin.set_ylim(min(low, finite.min()) / 2, max(high, finite.max()) * 2)
-        twin.set_ylabel("V", color="tab:red", rotation=0, labelpad=12)
-        print(f"{name}: final alpha {alphas[-1]:.4g}, final V {variances[-1]:.4g}", flush=True)
-    axes[-1].set_xlabel("env steps")
-    fig.suptitle(f"Alpha controllers, Pendulum-v1, V = {args.variance_source} variance, reward scale {args.reward_scale:g}")
+        title = variant
+        state = model.alpha_controller_state or {}
+        config = state.get("config")
+        if config is not None:
+            low, high = config["v_low"], config["v_high"]
+            twin = ax.twinx()
+            twin.plot(steps, variances, color="tab:red", marker=".", label=f"V ({config['variance_scale']})")
+            twin.axhspan(low, high, color="tab:green", alpha=0.15, label="[V_low, V_high]")
+            twin.set_yscale("log")
+            finite = variances[np.isfinite(variances)]
+            if finite.size:
+                twin.set_ylim(min(low, finite.min()) / 2, max(high, finite.max()) * 2)
+            twin.set_ylabel("V", color="tab:red", rotation=0, labelpad=12)
+            if getattr(alpha_module, state["kind"]).uses_variance:
+                in_band = np.mean((variances >= low) & (variances <= high))
+                title += f": {100 * in_band:.0f} % of epochs in the band"
+            title += f", longest run at a clamp {longest_run(clamped)} epochs"
+        ax.set_title(title, fontsize=9)
+        print(f"{title}; final alpha {alphas[-1]:.4g}", flush=True)
+        model.env.close()
+    axes[-1, 0].set_xlabel("env steps")
+    fig.suptitle(f"Alpha controllers on {args.env} with the rl-zoo3 preset (seed {args.seed})")
     fig.tight_layout()
     os.makedirs(os.path.dirname(args.output) or ".", exist_ok=True)
     fig.savefig(args.output, dpi=90)
