@@ -260,16 +260,23 @@ def table_rows(protocol: str) -> list[tuple[str, str, Row]]:
 
 
 def median_table(folder: Path, protocol: str) -> str:
+    """Median and worst seed at every budget; on Pendulum also the seeds below -400 (unsolved)."""
     spec = PROTOCOLS[protocol]
-    budget = spec.budgets[-1]
-    pendulum = spec.env == "Pendulum-v1"  # the issue's bar: no seed below -400
-    lines = [f"| row | median at {budget:,} | worst seed |" + (" seeds below -400 |" if pendulum else ""), "|---|---|---|"]
-    lines[1] += "---|" if pendulum else ""
+    pendulum = spec.env == "Pendulum-v1"
+    header = "| row | " + " | ".join(f"median / worst seed at {b:,}" for b in spec.budgets) + " |"
+    header += " seeds below -400 at 6,000 / at the end |" if pendulum else ""
+    lines = [header, "|" + "---|" * (len(spec.budgets) + 1 + int(pendulum))]
     for source, row, _ in table_rows(protocol):
-        scores = scores_at(folder, source, row, budget)
-        if len(scores):
-            cells = f"| {row} | {np.median(scores):.1f} | {scores.min():.1f} |"
-            lines.append(cells + (f" {int((scores < -400).sum())} of {len(scores)} |" if pendulum else ""))
+        per_budget = [scores_at(folder, source, row, budget) for budget in spec.budgets]
+        if not len(per_budget[-1]):
+            continue
+        name = row if source == protocol else f"{row} ({source})"
+        cells = [f"{np.median(x):.1f} / {x.min():.1f}" if len(x) else "-" for x in per_budget]
+        line = f"| {name} | " + " | ".join(cells) + " |"
+        if pendulum:
+            at_6000, last = scores_at(folder, source, row, 6000), per_budget[-1]
+            line += f" {int((at_6000 < -400).sum())} of {len(at_6000)} / {int((last < -400).sum())} of {len(last)} |"
+        lines.append(line)
     return "\n".join(lines)
 
 
