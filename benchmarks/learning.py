@@ -230,6 +230,9 @@ def report(folder: Path, protocol: str, output: Path) -> str:
     """Markdown tables (IQM [95 % CI], median, min, seeds) and the sample-efficiency figure of one protocol."""
     spec = PROTOCOLS[protocol]
     lines = [f"### {protocol}: {spec.env}, {spec.n_timesteps:,} steps, seeds {list(spec.seeds)}", ""]
+    if not any(is_finished(folder, source, row, seed) for source, row, _ in table_rows(protocol) for seed in spec.seeds):
+        rows = ", ".join(row for _, row, _ in table_rows(protocol))
+        return "\n".join([*lines, f"Not started yet (rows: {rows}).", ""]) + "\n"
     header = "| row | what it changes | " + " | ".join(f"{b:,} steps" for b in spec.budgets) + " | seeds done |"
     lines += [header, "|" + "---|" * (len(spec.budgets) + 3)]
     for source, row, line in table_rows(protocol):
