@@ -113,8 +113,16 @@ PROTOCOLS: dict[str, Protocol] = {
             "tqc": TQC,
             "dsac-exp-adaptive": Row(
                 "dsac",
-                dict(alpha_controller=dict(kind="exponential_adaptive", variance_source="reward", variance_scale="relative")),
-                "DSAC with the exponential variance-adaptive controller",
+                dict(
+                    alpha_controller=dict(
+                        kind="exponential_adaptive",
+                        beta=1.0,
+                        initial_alpha=0.2,
+                        variance_source="return",
+                        variance_scale="mean_square",
+                    )
+                ),
+                "DSAC with the exponential variance-adaptive controller (the grid's exp-adaptive)",
             ),
         },
     ),

@@ -40,14 +40,14 @@ paper-table-2: &paper-table-2
   callback:
     - sb3_dsac.callbacks.ExponentialAdaptiveAlpha:
         beta: 1.0
-        variance_source: reward
+        # The predicted return variance over its second moment, in [0, 1] (README, "The scale of V")
+        variance_source: return
+        variance_scale: mean_square
         window: 1000
         epoch_length: 1000
         initial_alpha: 0.2
         v_low: 0.05
         v_high: 0.5
-        # V relative to its value at the first epoch after learning starts (README, "The scale of V")
-        variance_scale: relative
 
 # Humanoid's actions are bounded by +-0.4: the reference's target entropy -dim(A) is in those units
 Humanoid-v4:

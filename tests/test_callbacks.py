@@ -253,7 +253,8 @@ def test_two_controllers_in_one_run_are_refused():
 
 def test_the_relative_scale_divides_v_by_its_value_at_the_first_epoch_after_learning_starts():
     model = DSAC("MlpPolicy", "Pendulum-v1", **SMALL)
-    controller = LinearAdaptiveAlpha(beta=0.1, variance_source="reward", window=100, epoch_length=100, initial_alpha=0.2)
+    controller = LinearAdaptiveAlpha(beta=0.1, variance_source="reward", window=100, epoch_length=100, initial_alpha=0.2,
+                                     variance_scale="relative")  # fmt: skip
     model.learn(350, callback=controller)  # epochs at 150 (the reference), 250, 350
     rewards = model.replay_buffer.rewards[:350, 0].astype(np.float64)
     reference = population_variance(rewards[50:150])
@@ -263,6 +264,32 @@ def test_the_relative_scale_divides_v_by_its_value_at_the_first_epoch_after_lear
     logged = model.logger.name_to_value
     assert logged["adapt/variance_raw"] == pytest.approx(population_variance(rewards[250:350]), rel=1e-6)
     assert logged["adapt/variance"] == pytest.approx(logged["adapt/variance_raw"] / reference, rel=1e-6)
+
+
+def test_the_mean_square_scale_divides_the_reward_variance_by_the_window_mean_square():
+    model = DSAC("MlpPolicy", "Pendulum-v1", **SMALL)
+    controller = LinearAdaptiveAlpha(beta=0.1, variance_source="reward", window=100, epoch_length=100, initial_alpha=0.2,
+                                     variance_scale="mean_square")  # fmt: skip
+    model.learn(350, callback=controller)  # epochs at 150, 250, 350: no reference epoch
+    assert controller.state["epoch"] == 3 and controller.state["reference"] is None
+    rewards = model.replay_buffer.rewards[250:350, 0].astype(np.float64)
+    expected = rewards.var() / np.mean(rewards**2)
+    assert 0.0 < expected < 1.0
+    assert controller.state["variance"] == pytest.approx(expected, rel=1e-6)
+    assert model.logger.name_to_value["adapt/variance_raw"] == pytest.approx(rewards.var(), rel=1e-6)
+
+
+def test_the_mean_square_scale_of_the_return_is_sigma2_over_the_predicted_second_moment():
+    model = DSAC("MlpPolicy", "Pendulum-v1", **SMALL)
+    controller = ExponentialAdaptiveAlpha(beta=0.1, variance_source="return", window=100, epoch_length=100,
+                                          variance_scale="mean_square")  # fmt: skip
+    model.learn(350, callback=controller)
+    # The epoch at 350 read the 100 updates before the last train() call (one update)
+    sigma2 = np.array(model.update_stats.return_variance)[-101:-1]
+    mu = np.array(model.update_stats.q_mean)[-101:-1]
+    expected = sigma2.mean() / (sigma2.mean() + mu.mean() ** 2)
+    assert controller.state["variance"] == pytest.approx(expected, rel=1e-6)
+    assert list(controller.state["return_mean"]) == pytest.approx(mu.tolist())
 
 
 def test_no_adjustment_before_learning_starts_unless_asked():
@@ -315,7 +342,11 @@ BAD_PARAMETERS = [
     (LinearDecayAlpha, dict(gamma_decay=-0.1), "gamma_decay must be a finite float >= 0"),
     (ExponentialDecayAlpha, dict(decay_rate=-1.0), "decay_rate must be a finite float >= 0"),
     (LinearDecayAlpha, dict(initial_alpha=-1.0), "initial_alpha must be a finite float > 0"),
-    (LinearAdaptiveAlpha, dict(variance_scale="log"), r"variance_scale must be one of \('relative', 'absolute'\)"),
+    (
+        LinearAdaptiveAlpha,
+        dict(variance_scale="log"),
+        r"variance_scale must be one of \('mean_square', 'relative', 'absolute'\)",
+    ),
     (LinearAdaptiveAlpha, dict(adjust_during_warmup=1), "adjust_during_warmup must be True or False"),
     (LinearAdaptiveAlpha, dict(clamp_warning_epochs=0), "clamp_warning_epochs must be an integer >= 1"),
     (ExponentialDecayAlpha, dict(form="cosine"), r"form must be one of \('plain', 'compounding'\)"),

@@ -34,18 +34,22 @@ from typing import Any
 
 import optuna
 
+#: The signal of the adaptive variants: the predicted return variance over its second moment (README,
+#: "The scale of V"); the decays do not read V.
+ADAPTIVE_SIGNAL = dict(variance_source="return", variance_scale="mean_square")
+
 #: The paper's five variants, as DSAC arguments on top of the YAML entry (whose callback is dropped),
 #: plus SB3 SAC and sb3-contrib TQC with rl-zoo3's own hyperparameters.
 VARIANTS: dict[str, dict[str, Any]] = {
     "dsac-t": dict(algo="dsac", params=dict(callback=None)),
     "exp-adaptive": dict(algo="dsac", params=dict(callback=None, alpha_controller=dict(
-        kind="exponential_adaptive", beta=1.0, variance_source="reward", initial_alpha=0.2))),
+        kind="exponential_adaptive", beta=1.0, initial_alpha=0.2, **ADAPTIVE_SIGNAL))),
     "exp-decay": dict(algo="dsac", params=dict(callback=None, alpha_controller=dict(
-        kind="exponential_decay", decay_rate=1.5e-3, variance_source="reward", initial_alpha=0.2))),
+        kind="exponential_decay", decay_rate=1.5e-3, initial_alpha=0.2))),
     "lin-adaptive": dict(algo="dsac", params=dict(callback=None, alpha_controller=dict(
-        kind="linear_adaptive", beta=0.1, variance_source="reward", initial_alpha=0.2))),
+        kind="linear_adaptive", beta=0.1, initial_alpha=0.2, **ADAPTIVE_SIGNAL))),
     "lin-decay": dict(algo="dsac", params=dict(callback=None, alpha_controller=dict(
-        kind="linear_decay", gamma_decay=1e-4, variance_source="reward", initial_alpha=0.2))),
+        kind="linear_decay", gamma_decay=1e-4, initial_alpha=0.2))),
     "sac": dict(algo="sac", params={}),
     "tqc": dict(algo="tqc", params={}),
 }  # fmt: skip

@@ -12,7 +12,9 @@ in the band and the longest run of epochs at a clamp.
 """
 
 import argparse
+import json
 import os
+from pathlib import Path
 from typing import Any
 
 import matplotlib
@@ -65,6 +67,25 @@ def train(env_id: str, variant: str, timesteps: int, seed: int, folder: str, eve
     return model, recorder
 
 
+def recorded(env_id: str, variant: str, timesteps: int, seed: int, folder: str) -> tuple[list[list[Any]], dict[str, Any]]:
+    """
+    The epochs of one variant and its controller's final state (``{}`` for the baseline): read from
+    ``<folder>/<variant>/epochs_<env>_seed<seed>_<timesteps>.json`` when an earlier call wrote it (so
+    variants can train in parallel processes and one last call draws them all), else trained and written.
+    """
+    path = Path(folder) / variant / f"epochs_{env_id}_seed{seed}_{timesteps}.json"
+    if path.exists():
+        saved = json.loads(path.read_text())
+        return saved["rows"], saved["state"]
+    model, recorder = train(env_id, variant, timesteps, seed, folder, every=1000)
+    state = model.alpha_controller_state or {}
+    state = {key: value for key, value in state.items() if key not in ("signal", "return_mean")}
+    model.env.close()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"rows": [list(row) for row in recorder.rows], "state": state}, default=float))
+    return [list(row) for row in recorder.rows], state
+
+
 def longest_run(flags: np.ndarray) -> int:
     longest = current = 0
     for flag in flags:
@@ -87,14 +108,14 @@ def main(argv: list[str] | None = None) -> None:
     from sb3_dsac.zoo import register_rl_zoo3
 
     register_rl_zoo3()
+    runs = {variant: recorded(args.env, variant, args.timesteps, args.seed, args.folder) for variant in args.variants}
     fig, axes = plt.subplots(len(args.variants), 1, figsize=(9, 2.3 * len(args.variants)), sharex=True, squeeze=False)
     for ax, variant in zip(axes[:, 0], args.variants, strict=True):
-        model, recorder = train(args.env, variant, args.timesteps, args.seed, args.folder, every=1000)
-        steps, alphas, variances, clamped = (np.array(column) for column in zip(*recorder.rows, strict=True))
+        rows, state = runs[variant]
+        steps, alphas, variances, clamped = (np.array(column, dtype=float) for column in zip(*rows, strict=True))
         ax.plot(steps, alphas, color="tab:blue", marker=".", label="alpha")
         ax.set_ylabel("alpha", color="tab:blue")
         title = variant
-        state = model.alpha_controller_state or {}
         config = state.get("config")
         if config is not None:
             low, high = config["v_low"], config["v_high"]
@@ -112,7 +133,6 @@ def main(argv: list[str] | None = None) -> None:
             title += f", longest run at a clamp {longest_run(clamped)} epochs"
         ax.set_title(title, fontsize=9)
         print(f"{title}; final alpha {alphas[-1]:.4g}", flush=True)
-        model.env.close()
     axes[-1, 0].set_xlabel("env steps")
     fig.suptitle(f"Alpha controllers on {args.env} with the rl-zoo3 preset (seed {args.seed})")
     fig.tight_layout()

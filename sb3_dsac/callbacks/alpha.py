@@ -31,7 +31,7 @@ from sb3_dsac.common.checks import check_non_negative, check_positive, is_finite
 #: The signals whose variance a controller can follow.
 VARIANCE_SOURCES = ("return", "reward", "critic_loss")
 #: How ``V`` is scaled before it is compared with the band.
-VARIANCE_SCALES = ("relative", "absolute")
+VARIANCE_SCALES = ("mean_square", "relative", "absolute")
 
 
 def population_variance(values: Iterable[float]) -> float:
@@ -60,9 +60,12 @@ class AlphaController(BaseCallback, ABC):
     :param variance_source: The signal of ``V``: ``"return"`` (the critic's predicted return
         variance; needs a distributional critic), ``"reward"`` (per-step rewards, times the model's
         ``reward_scale``) or ``"critic_loss"`` (the critic loss of each update)
-    :param variance_scale: ``"relative"``: ``V`` divided by its own value at the first epoch after
-        learning starts (that epoch only measures it), so that the band means the same on every task
-        and signal; ``"absolute"``: ``V`` in the signal's units, as the paper prints it
+    :param variance_scale: How ``V`` is made comparable with the band: ``"relative"``: divided by its
+        own value at the first epoch after learning starts (that epoch only measures it);
+        ``"mean_square"``: divided by the signal's second moment over the same window, so that it lies
+        in [0, 1] (``Var X / mean(X^2)``; for ``"return"``, ``mean(sigma^2) / (mean(sigma^2) + mean(mu)^2)``,
+        the predicted return variance over the predicted second moment); ``"absolute"``: ``V`` in the
+        signal's units, as the paper prints it
     :param window: ``n`` of eq. 21: how many recent values of the signal ``V`` is computed over
     :param epoch_length: An epoch is this many env steps (int), or ``"episode"``: each episode end
     :param initial_alpha: alpha at the start of training; None: the model's current alpha.
@@ -99,7 +102,7 @@ class AlphaController(BaseCallback, ABC):
         alpha_max: float = 1.0,
         v_low: float = 0.05,
         v_high: float = 0.5,
-        variance_scale: str = "relative",
+        variance_scale: str = "mean_square",
         adjust_during_warmup: bool = False,
         clamp_warning_epochs: int = 10,
         verbose: int = 0,
@@ -179,6 +182,8 @@ class AlphaController(BaseCallback, ABC):
             #: V of the reference epoch (variance_scale="relative"); None until measured
             "reference": None,
             "signal": deque(maxlen=self.window),
+            #: The critic's mean return of the same updates ("return" with variance_scale="mean_square")
+            "return_mean": deque(maxlen=self.window),
             "epoch_start": 0,
             "episodes": 0,
             "n_updates_seen": 0,
@@ -194,7 +199,12 @@ class AlphaController(BaseCallback, ABC):
         saved = self.target.controller_state
         if isinstance(saved, dict) and saved.get("kind") == type(self).__name__:
             # Resume: alpha is the model's; epoch, counters, reference and signal window continue
-            self.state = {**self._fresh_state(), **saved, "signal": deque(saved["signal"], maxlen=self.window)}
+            self.state = {
+                **self._fresh_state(),
+                **saved,
+                "signal": deque(saved["signal"], maxlen=self.window),
+                "return_mean": deque(saved.get("return_mean", ()), maxlen=self.window),
+            }
             alpha = self.target.alpha
         else:
             self.state = self._fresh_state()
@@ -227,6 +237,28 @@ class AlphaController(BaseCallback, ABC):
             return
         self.state["n_updates_seen"] = self.target.n_updates
         self.state["signal"].extend(self.target.update_signal(self.variance_source, n_new))
+        if self.variance_source == "return" and self.variance_scale == "mean_square":
+            self.state["return_mean"].extend(self.target.update_signal("return_mean", n_new))
+
+    def raw_variance(self) -> float:
+        """``V`` of the window in the signal's units (eq. 21; the window mean for ``"return"``)."""
+        signal = self.state["signal"]
+        return float(np.mean(signal)) if self.variance_source == "return" else population_variance(signal)
+
+    def second_moment(self, raw: float) -> float:
+        """The window's mean square, ``variance_scale="mean_square"``'s divisor (``raw`` is :meth:`raw_variance`)."""
+        if self.variance_source == "return":
+            means = self.state["return_mean"]
+            return raw + (float(np.mean(means)) ** 2 if means else 0.0)
+        return float(np.mean(np.square(self.state["signal"])))
+
+    def scaled(self, raw: float) -> float:
+        """``V`` on the scale of ``variance_scale`` (the reference of ``"relative"`` must be set)."""
+        if not self.uses_variance or self.variance_scale == "absolute":
+            return raw
+        if self.variance_scale == "relative":
+            return raw / self.state["reference"]
+        return raw / max(self.second_moment(raw), 1e-12)
 
     def _epoch_due(self) -> bool:
         if self.epoch_length == "episode":
@@ -247,15 +279,14 @@ class AlphaController(BaseCallback, ABC):
             # Re-assert alpha before this train(): SAC / TQC may run their own dual step
             self.target.set_alpha(self.state["alpha"])
             return
-        signal = self.state["signal"]
-        raw = float(np.mean(signal)) if self.variance_source == "return" else population_variance(signal)
+        raw = self.raw_variance()
         self.state.update(episodes=0, epoch_start=self.model.num_timesteps)
         if self.uses_variance and self.variance_scale == "relative" and self.state["reference"] is None:
             # The reference epoch: measure V_0, leave alpha as it is
             self.state["reference"] = max(raw, 1e-12)
             self.logger.record("adapt/variance_reference", self.state["reference"])
             return
-        variance = raw / self.state["reference"] if self.uses_variance and self.variance_scale == "relative" else raw
+        variance = self.scaled(raw)
         epoch = self.state["epoch"] + 1
         alpha = self.step(self.state["alpha"], variance, epoch)
         self.target.set_alpha(alpha)

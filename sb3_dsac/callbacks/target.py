@@ -52,8 +52,9 @@ class AlphaTarget(ABC):
     @abstractmethod
     def update_signal(self, source: str, n_new: int) -> Sequence[float]:
         """
-        The per-update values of ``"return"`` (predicted return variance) or ``"critic_loss"``
-        for the last ``n_new`` gradient steps (fewer if the model kept fewer).
+        The per-update values of ``"return"`` (predicted return variance), ``"return_mean"`` (the
+        critic's mean return) or ``"critic_loss"`` for the last ``n_new`` gradient steps (fewer if
+        the model kept fewer).
         """
 
     @property
@@ -81,7 +82,7 @@ class DSACTarget(AlphaTarget):
 
     def update_signal(self, source: str, n_new: int) -> Sequence[float]:
         stats = self.model.update_stats  # type: ignore[attr-defined]
-        history = stats.return_variance if source == "return" else stats.critic_loss
+        history = {"return": stats.return_variance, "return_mean": stats.q_mean, "critic_loss": stats.critic_loss}[source]
         return [history[-i] for i in range(min(n_new, len(history)), 0, -1)]
 
 
@@ -119,7 +120,7 @@ class SB3Target(AlphaTarget):
                 self.model.ent_coef_tensor.fill_(value)  # type: ignore[attr-defined]
 
     def update_signal(self, source: str, n_new: int) -> Sequence[float]:
-        if source == "return":
+        if source in ("return", "return_mean"):
             raise ValueError(
                 f"variance_source='return' needs a distributional critic (DSAC); {type(self.model).__name__} has none: "
                 "use variance_source='reward' or 'critic_loss'"
