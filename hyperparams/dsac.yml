@@ -42,7 +42,7 @@ paper-table-2: &paper-table-2
         beta: 1.0
         # The predicted return variance over its second moment, in [0, 1] (README, "The scale of V")
         variance_source: return
-        variance_scale: mean_square
+        variance_scale: relative
         window: 1000
         epoch_length: 1000
         initial_alpha: 0.2

@@ -1,5 +1,6 @@
 """The experiment grid: run folders, skipping, exact resume, and workers sharing one queue."""
 
+import json
 import os
 import subprocess
 import sys
@@ -97,3 +98,22 @@ def test_two_workers_on_one_store_run_each_point_exactly_once(tmp_path):
         if t.state == optuna.trial.TrialState.COMPLETE
     ]
     assert sorted(t.params["point"] for t in complete) == sorted(f"Pendulum-v1|{v}|{s}" for v, s in POINTS)
+
+
+def test_plot_controllers_keeps_each_variants_epochs_and_draws_from_them(tmp_path):
+    from zoo_scripts import plot_controllers
+
+    args = ["--env", "Pendulum-v1", "--timesteps", "2200", "--variants", "exp-adaptive", "--folder", str(tmp_path)]
+    plot_controllers.main([*args, "--output", str(tmp_path / "first.png")])
+    saved = tmp_path / "exp-adaptive" / "epochs_Pendulum-v1_seed0_2200.json"
+    data = json.loads(saved.read_text())
+    rows, state = data["rows"], data["state"]
+    # The start, then an epoch every 1 000 steps from the first train() at 101 (no reference epoch on this scale)
+    assert [row[0] for row in rows] == [0, 1101, 2101]
+    assert state["kind"] == "ExponentialAdaptiveAlpha" and state["config"]["variance_scale"] == "mean_square"
+    assert 0.0 < rows[-1][2] <= 1.0 and rows[-1][1] == state["alpha"]
+    models = sorted(tmp_path.rglob("Pendulum-v1.zip"))
+    mtimes = [path.stat().st_mtime for path in models]
+    plot_controllers.main([*args, "--output", str(tmp_path / "second.png")])  # only draws: nothing trains again
+    assert [path.stat().st_mtime for path in sorted(tmp_path.rglob("Pendulum-v1.zip"))] == mtimes
+    assert (tmp_path / "first.png").stat().st_size > 10_000 and (tmp_path / "second.png").is_file()

@@ -5,10 +5,12 @@ What each alpha controller does on one env with its rl-zoo3 preset: alpha, V and
 
 Every variant of ``zoo_scripts.grid`` (the DSAC-T baseline and the paper's four controllers, as
 the grid and ``hyperparams/dsac.yml`` configure them: the Table 2 set on Swimmer and Humanoid, the
-reward signal, ``variance_scale`` as the preset gives it) trains on the same seed. One row per
+adaptive rules on the predicted return variance over its second moment) trains on the same seed. One row per
 variant: alpha (left axis) and the controller's ``V`` with the band ``[V_low, V_high]`` (right axis,
 log scale); the baseline row shows its learned alpha. Each row's title gives the share of epochs
-in the band and the longest run of epochs at a clamp.
+in the band and the longest run of epochs at a clamp. Each variant's epochs are kept in
+``<folder>/<variant>/epochs_<env>_seed<seed>_<timesteps>.json``: variants can train in parallel
+calls (one ``--variants`` each) and a last call with all of them only draws.
 """
 
 import argparse
