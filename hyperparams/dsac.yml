@@ -41,7 +41,7 @@ paper-table-2: &paper-table-2
     - sb3_dsac.callbacks.ExponentialAdaptiveAlpha:
         beta: 1.0
         # The predicted return variance over its second moment, in [0, 1] (README, "The scale of V")
-        variance_source: return
+        variance_source: critic_loss
         variance_scale: relative
         window: 1000
         epoch_length: 1000

@@ -36,7 +36,7 @@ import optuna
 
 #: The signal of the adaptive variants: the predicted return variance over its second moment (README,
 #: "The scale of V"); the decays do not read V.
-ADAPTIVE_SIGNAL = dict(variance_source="return", variance_scale="relative")
+ADAPTIVE_SIGNAL = dict(variance_source="critic_loss", variance_scale="relative")
 
 #: The paper's five variants, as DSAC arguments on top of the YAML entry (whose callback is dropped),
 #: plus SB3 SAC and sb3-contrib TQC with rl-zoo3's own hyperparameters.
