@@ -40,7 +40,7 @@ paper-table-2: &paper-table-2
   callback:
     - sb3_dsac.callbacks.ExponentialAdaptiveAlpha:
         beta: 1.0
-        # The predicted return variance over its second moment, in [0, 1] (README, "The scale of V")
+        # The critic loss, relative to its first epoch after learning starts (README, "The scale of V")
         variance_source: critic_loss
         variance_scale: relative
         window: 1000

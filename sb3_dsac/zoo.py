@@ -49,9 +49,9 @@ def sample_dsac_params(trial: Any, n_actions: int, n_envs: int, additional_args:
     """
     rl-zoo3's SAC search space plus the controller: its variant, beta, V_low and V_high.
 
-    The bounds are on the default scale of ``V`` (``variance_scale="mean_square"``, ``V`` in [0, 1]):
-    ``v_low`` in [0.001, 0.5], ``v_high`` in [1.1 v_low, 1] (a range that starts above ``v_low``, so
-    ``V_low < V_high`` holds for every trial). The controller reaches the model as DSAC's
+    The bounds are on the default scale of ``V`` (``variance_scale="relative"``: 1 is the level of the
+    first epoch after learning starts): ``v_low`` in [0.001, 1], ``v_high`` in [1.1 v_low, 20] (a range
+    that starts above ``v_low``, so ``V_low < V_high`` holds for every trial). The controller reaches the model as DSAC's
     ``alpha_controller`` argument; a YAML controller of the env's preset gives the other arguments.
     """
     from rl_zoo3.hyperparams_opt import sample_sac_params
@@ -59,8 +59,8 @@ def sample_dsac_params(trial: Any, n_actions: int, n_envs: int, additional_args:
     hyperparams = sample_sac_params(trial, n_actions, n_envs, additional_args)
     controller = trial.suggest_categorical("controller", list(SAMPLED_CONTROLLERS))
     beta = trial.suggest_float("beta", 1e-3, 10.0, log=True)
-    v_low = trial.suggest_float("v_low", 1e-3, 0.5, log=True)
-    v_high = trial.suggest_float("v_high", 1.1 * v_low, 1.0, log=True)
+    v_low = trial.suggest_float("v_low", 1e-3, 1.0, log=True)
+    v_high = trial.suggest_float("v_high", 1.1 * v_low, 20.0, log=True)
     hyperparams["alpha_controller"] = controller_from_params(
         dict(controller=controller, beta=beta, v_low=v_low, v_high=v_high)
     )

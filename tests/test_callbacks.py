@@ -345,7 +345,7 @@ BAD_PARAMETERS = [
     (
         LinearAdaptiveAlpha,
         dict(variance_scale="log"),
-        r"variance_scale must be one of \('mean_square', 'relative', 'absolute'\)",
+        r"variance_scale must be one of \('relative', 'mean_square', 'absolute'\)",
     ),
     (LinearAdaptiveAlpha, dict(adjust_during_warmup=1), "adjust_during_warmup must be True or False"),
     (LinearAdaptiveAlpha, dict(clamp_warning_epochs=0), "clamp_warning_epochs must be an integer >= 1"),

@@ -108,10 +108,12 @@ def test_plot_controllers_keeps_each_variants_epochs_and_draws_from_them(tmp_pat
     saved = tmp_path / "exp-adaptive" / "epochs_Pendulum-v1_seed0_2200.json"
     data = json.loads(saved.read_text())
     rows, state = data["rows"], data["state"]
-    # The start, then an epoch every 1 000 steps from the first train() at 101 (no reference epoch on this scale)
-    assert [row[0] for row in rows] == [0, 1101, 2101]
-    assert state["kind"] == "ExponentialAdaptiveAlpha" and state["config"]["variance_scale"] == "mean_square"
-    assert 0.0 < rows[-1][2] <= 1.0 and rows[-1][1] == state["alpha"]
+    # The start, then the epoch at 2 101 steps: epochs run every 1 000 steps from the first train() at 101, and
+    # the one at 1 101 only measures the reference of the relative scale
+    assert [row[0] for row in rows] == [0, 2101]
+    assert state["kind"] == "ExponentialAdaptiveAlpha" and state["reference"] > 0
+    assert (state["config"]["variance_source"], state["config"]["variance_scale"]) == ("critic_loss", "relative")
+    assert rows[-1][2] > 0.0 and rows[-1][1] == state["alpha"]
     models = sorted(tmp_path.rglob("Pendulum-v1.zip"))
     mtimes = [path.stat().st_mtime for path in models]
     plot_controllers.main([*args, "--output", str(tmp_path / "second.png")])  # only draws: nothing trains again

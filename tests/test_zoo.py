@@ -128,7 +128,7 @@ def test_optimize_on_a_journal_storage_samples_and_uses_the_controller(tmp_path)
     assert len(complete) == 2
     for trial in complete:
         assert {"beta", "v_low", "v_high", "controller"} <= trial.params.keys()
-        assert 1e-3 <= trial.params["v_low"] < trial.params["v_high"] <= 1.0  # the mean-square scale's [0, 1]
+        assert 1e-3 <= trial.params["v_low"] < trial.params["v_high"] <= 20.0
         # The trial's model ran the sampled controller: its saved state records the controller's arguments
         data = saved_data(tmp_path / "opt" / f"trial_{trial.number}" / "best_model.zip")
         assert data["alpha_controller"] == convert_dsac_params(trial.params)["alpha_controller"]

@@ -34,7 +34,7 @@ from typing import Any
 
 import optuna
 
-#: The signal of the adaptive variants: the predicted return variance over its second moment (README,
+#: The signal of the adaptive variants: the critic loss, relative to its first epoch after learning starts (README,
 #: "The scale of V"); the decays do not read V.
 ADAPTIVE_SIGNAL = dict(variance_source="critic_loss", variance_scale="relative")
 

@@ -117,21 +117,25 @@ def main(argv: list[str] | None = None) -> None:
         steps, alphas, variances, clamped = (np.array(column, dtype=float) for column in zip(*rows, strict=True))
         ax.plot(steps, alphas, color="tab:blue", marker=".", label="alpha")
         ax.set_ylabel("alpha", color="tab:blue")
+        ax.set_yscale("log")
         title = variant
         config = state.get("config")
         if config is not None:
-            low, high = config["v_low"], config["v_high"]
-            twin = ax.twinx()
-            twin.plot(steps, variances, color="tab:red", marker=".", label=f"V ({config['variance_scale']})")
-            twin.axhspan(low, high, color="tab:green", alpha=0.15, label="[V_low, V_high]")
-            twin.set_yscale("log")
-            finite = variances[np.isfinite(variances)]
-            if finite.size:
-                twin.set_ylim(min(low, finite.min()) / 2, max(high, finite.max()) * 2)
-            twin.set_ylabel("V", color="tab:red", rotation=0, labelpad=12)
+            for clamp in (config["alpha_min"], config["alpha_max"]):
+                ax.axhline(clamp, color="tab:blue", linestyle=":", linewidth=0.8)
             if getattr(alpha_module, state["kind"]).uses_variance:
-                in_band = np.mean((variances >= low) & (variances <= high))
-                title += f": {100 * in_band:.0f} % of epochs in the band"
+                low, high = config["v_low"], config["v_high"]
+                twin = ax.twinx()
+                twin.plot(steps, variances, color="tab:red", marker=".", label="V")
+                twin.axhspan(low, high, color="tab:green", alpha=0.15, label="[V_low, V_high]")
+                twin.set_yscale("log")
+                finite = variances[np.isfinite(variances)]
+                if finite.size:
+                    twin.set_ylim(min(low, finite.min()) / 2, max(high, finite.max()) * 2)
+                twin.set_ylabel("V", color="tab:red", rotation=0, labelpad=12)
+                in_band = np.mean((finite >= low) & (finite <= high)) if finite.size else 0.0
+                signal = f"V: {config['variance_source']}, {config['variance_scale']}"
+                title += f" ({signal}): {100 * in_band:.0f} % of epochs in the band"
             title += f", longest run at a clamp {longest_run(clamped)} epochs"
         ax.set_title(title, fontsize=9)
         print(f"{title}; final alpha {alphas[-1]:.4g}", flush=True)

@@ -31,7 +31,7 @@ from sb3_dsac.common.checks import check_non_negative, check_positive, is_finite
 #: The signals whose variance a controller can follow.
 VARIANCE_SOURCES = ("return", "reward", "critic_loss")
 #: How ``V`` is scaled before it is compared with the band.
-VARIANCE_SCALES = ("mean_square", "relative", "absolute")
+VARIANCE_SCALES = ("relative", "mean_square", "absolute")
 
 
 def population_variance(values: Iterable[float]) -> float:
@@ -102,7 +102,7 @@ class AlphaController(BaseCallback, ABC):
         alpha_max: float = 1.0,
         v_low: float = 0.05,
         v_high: float = 0.5,
-        variance_scale: str = "mean_square",
+        variance_scale: str = "relative",
         adjust_during_warmup: bool = False,
         clamp_warning_epochs: int = 10,
         verbose: int = 0,
