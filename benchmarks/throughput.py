@@ -10,9 +10,15 @@ the ratio to SB3 SAC. One thread (``torch.set_num_threads(1)``), as the README e
     python benchmarks/throughput.py --envs Humanoid-v4 Swimmer-v5 --nets sb3 paper --algos dsac dsac-quantile sac tqc
 
 TQC runs with 2 critics of 25 quantiles (sb3-contrib's defaults), DSAC-quantile with the same.
+
+``sbx-sac`` and ``sbx-tqc`` are SBX's (``pip install sbx-rl``, JAX) SAC and TQC with the same nets
+(GELU as torch's exact erf form) and, with ``--threads 1``, single-threaded XLA; without sbx they
+are skipped with a message. ``--policy-delay`` sets DSAC's (and SBX SAC's) actor delay.
 """
 
 import argparse
+import functools
+import os
 import statistics
 import time
 import warnings
@@ -30,21 +36,46 @@ NETS: dict[str, dict[str, Any]] = {
     "sb3": dict(net_arch=[256, 256], activation_fn=nn.ReLU),
     "paper": dict(net_arch=[256] * 5, activation_fn=nn.GELU),
 }
-ALGOS = ("dsac", "dsac-quantile", "sac", "tqc")
+ALGOS = ("dsac", "dsac-quantile", "sac", "tqc", "sbx-sac", "sbx-tqc")
+#: The pairs whose ratio the table reports (when both ran)
+RATIOS = (
+    ("dsac", "sac"),
+    ("dsac-quantile", "sac"),
+    ("dsac-quantile", "tqc"),
+    ("dsac", "sbx-sac"),
+    ("dsac-quantile", "sbx-tqc"),
+)
 #: Quantiles per critic of DSAC-quantile and TQC (TQC's default)
 N_QUANTILES = 25
 
 
-def make_model(algo: str, env_id: str, net: str, learning_starts: int, seed: int) -> Any:
+def sbx_policy_kwargs(net: str) -> dict[str, Any]:
+    """The same nets in flax: ReLU, or GELU in torch's exact (erf) form."""
+    import flax.linen
+
+    activation = {nn.ReLU: flax.linen.relu, nn.GELU: functools.partial(flax.linen.gelu, approximate=False)}
+    return dict(net_arch=NETS[net]["net_arch"], activation_fn=activation[NETS[net]["activation_fn"]])
+
+
+def make_model(algo: str, env_id: str, net: str, learning_starts: int, seed: int, policy_delay: int = 1) -> Any:
     """Build one model with the shared settings of the comparison."""
     common = dict(batch_size=256, learning_starts=learning_starts, train_freq=1, gradient_steps=1, seed=seed, verbose=0)
     policy_kwargs = dict(NETS[net])
     if algo == "dsac":
-        return DSAC("MlpPolicy", env_id, policy_kwargs=policy_kwargs, **common)
+        return DSAC("MlpPolicy", env_id, policy_kwargs=policy_kwargs, policy_delay=policy_delay, **common)
     if algo == "dsac-quantile":
         return DSAC(
-            "MlpPolicy", env_id, critic_type="quantile", n_quantiles=N_QUANTILES, policy_kwargs=policy_kwargs, **common
-        )
+            "MlpPolicy", env_id, critic_type="quantile", n_quantiles=N_QUANTILES, policy_kwargs=policy_kwargs,
+            policy_delay=policy_delay, **common,
+        )  # fmt: skip
+    if algo == "sbx-sac":
+        import sbx
+
+        return sbx.SAC("MlpPolicy", env_id, policy_kwargs=sbx_policy_kwargs(net), policy_delay=policy_delay, **common)
+    if algo == "sbx-tqc":
+        import sbx
+
+        return sbx.TQC("MlpPolicy", env_id, policy_kwargs=dict(sbx_policy_kwargs(net), n_quantiles=N_QUANTILES), **common)
     if algo == "sac":
         return SAC("MlpPolicy", env_id, policy_kwargs=policy_kwargs, **common)
     if algo == "tqc":
@@ -60,7 +91,7 @@ def timed_chunk(model: Any, steps: int) -> float:
 
 
 def run(env_id: str, net: str, algos: list[str], args: argparse.Namespace) -> dict[str, float]:
-    models = {algo: make_model(algo, env_id, net, args.learning_starts, args.seed) for algo in algos}
+    models = {algo: make_model(algo, env_id, net, args.learning_starts, args.seed, args.policy_delay) for algo in algos}
     for model in models.values():  # warm-up: fill learning_starts, first updates
         model.learn(args.learning_starts + args.warmup)
     rates: dict[str, list[float]] = {algo: [] for algo in algos}
@@ -81,13 +112,20 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--policy-delay", type=int, default=1, help="DSAC's and SBX SAC's actor delay")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
+    if args.threads == 1:  # before jax is imported: XLA single-threaded, as torch
+        os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
     warnings.filterwarnings("ignore", category=DeprecationWarning)
+    if any(algo.startswith("sbx-") for algo in args.algos):
+        try:
+            import sbx  # noqa: F401
+        except ImportError:
+            print("sbx is not installed (pip install sbx-rl): skipping the sbx-sac and sbx-tqc rows")
+            args.algos = [algo for algo in args.algos if not algo.startswith("sbx-")]
 
-    ratios = [(a, "sac") for a in args.algos if a not in ("sac", "tqc") and "sac" in args.algos]
-    if "dsac-quantile" in args.algos and "tqc" in args.algos:
-        ratios.append(("dsac-quantile", "tqc"))
+    ratios = [(a, b) for a, b in RATIOS if a in args.algos and b in args.algos]
     header = ["env", "nets"] + [f"{a} steps/s" for a in args.algos] + [f"{a} / {b}" for a, b in ratios]
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
