@@ -118,8 +118,8 @@ PROTOCOLS: dict[str, Protocol] = {
                         kind="exponential_adaptive",
                         beta=1.0,
                         initial_alpha=0.2,
-                        variance_source="return",
-                        variance_scale="mean_square",
+                        variance_source="critic_loss",
+                        variance_scale="relative",
                     )
                 ),
                 "DSAC with the exponential variance-adaptive controller (the grid's exp-adaptive)",
