@@ -256,6 +256,7 @@ BAD_ARGUMENTS = [
     (dict(n_quantiles=10), "n_quantiles=10 needs critic_type='quantile'"),
     (dict(learning_rate=-1e-3), "learning_rate must be a float >= 0 or a schedule"),
     (dict(update_stats_window=0), "update_stats_window must be an integer >= 1"),
+    (dict(matmul_precision="bf16"), r"matmul_precision must be one of \(None, 'highest', 'high', 'medium'\)"),
     (dict(alpha_controller=dict(kind="cosine")), "alpha_controller must be None or a dict with kind in"),
     (dict(alpha_controller=dict(kind="linear_adaptive", v_low=1.0, v_high=0.5)), "v_low must be < v_high"),
     (dict(alpha_controller=dict(kind="linear_decay", gama_decay=0.1)), "unexpected keyword argument 'gama_decay'"),
@@ -270,6 +271,20 @@ BAD_ARGUMENTS = [
 def test_bad_arguments_raise_naming_them(kwargs, message):
     with pytest.raises(ValueError, match=message):
         DSAC("MlpPolicy", "Pendulum-v1", **kwargs)
+
+
+def test_matmul_precision_holds_inside_the_update_only():
+    model = DSAC("MlpPolicy", "Pendulum-v1", matmul_precision="medium", learning_starts=20, batch_size=16,
+                 policy_kwargs=dict(net_arch=[16]), seed=0)  # fmt: skip
+    seen: dict[str, set[str]] = {"critic": set(), "actor": set()}
+    model.critic.register_forward_pre_hook(lambda *_: seen["critic"].add(th.get_float32_matmul_precision()))
+    model.actor.latent_pi.register_forward_pre_hook(lambda *_: seen["actor"].add(th.get_float32_matmul_precision()))
+    before = th.get_float32_matmul_precision()
+    model.learn(40)
+    assert seen["critic"] == {"medium"}  # the critic runs only in the update
+    assert seen["actor"] == {"medium", before}  # the update, and the rollouts at the caller's precision
+    assert th.get_float32_matmul_precision() == before
+    assert DSAC("MlpPolicy", "Pendulum-v1").matmul_precision is None
 
 
 def test_loading_a_file_of_another_algorithm_is_refused(tmp_path):

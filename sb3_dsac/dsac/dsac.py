@@ -1,8 +1,9 @@
 """Distributional Soft Actor-Critic (DSAC-T) for Stable-Baselines3."""
 
+import contextlib
 import inspect
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import numpy as np
@@ -26,6 +27,23 @@ from sb3_dsac.common.risk import RiskMeasure
 from sb3_dsac.dsac.policies import CnnPolicy, DSACActor, DSACPolicy, MlpPolicy, MultiInputPolicy
 
 SelfDSAC = TypeVar("SelfDSAC", bound="DSAC")
+
+#: ``matmul_precision`` values: torch's ``set_float32_matmul_precision`` levels, or None (untouched)
+MATMUL_PRECISIONS = (None, "highest", "high", "medium")
+
+
+@contextlib.contextmanager
+def float32_matmul_precision(precision: str | None) -> Iterator[None]:
+    """Run the block with torch's float32 matmul precision at ``precision`` (None: as it is), then restore it."""
+    if precision is None:
+        yield
+        return
+    previous = th.get_float32_matmul_precision()
+    th.set_float32_matmul_precision(precision)
+    try:
+        yield
+    finally:
+        th.set_float32_matmul_precision(previous)
 
 
 class UpdateStatistics:
@@ -117,6 +135,11 @@ class DSAC(OffPolicyAlgorithm):
         A second controller passed to :meth:`learn` is refused (rl-zoo3's YAML callback merges into
         it: :class:`sb3_dsac.zoo.ZooDSAC`).
     :param update_stats_window: How many gradient steps :attr:`update_stats` keeps
+    :param matmul_precision: Opt-in reduced precision of the float32 matrix products of the update:
+        ``"high"`` or ``"medium"`` (torch's ``set_float32_matmul_precision``; on CPUs with bfloat16
+        units, ``"medium"`` runs them in bfloat16), set for each :meth:`train` call and restored
+        after it, so rollouts, evaluation and the rest of the process keep theirs. None (default):
+        torch's setting, untouched. It changes the numerics: see the README's "Speed"
     :param check_inputs: Refuse (``ValueError``) observations and rewards with NaN or inf from the
         environment. Non-finite losses always stop training with a ``FloatingPointError`` that
         names the quantity and the gradient step.
@@ -172,6 +195,7 @@ class DSAC(OffPolicyAlgorithm):
         critic_loss: str = "dsac-t",
         alpha_controller: dict[str, Any] | None = None,
         update_stats_window: int = 10_000,
+        matmul_precision: str | None = None,
         check_inputs: bool = True,
         use_sde: bool = False,
         sde_sample_freq: int = -1,
@@ -255,6 +279,7 @@ class DSAC(OffPolicyAlgorithm):
         self.critic_loss = critic_loss
         self.alpha_controller = alpha_controller
         self.update_stats_window = update_stats_window
+        self.matmul_precision = matmul_precision
         self.check_inputs = check_inputs
         #: The state of the controller that drives alpha (see :mod:`sb3_dsac.callbacks`); saved with the model
         self.alpha_controller_state: dict[str, Any] | None = None
@@ -315,6 +340,8 @@ class DSAC(OffPolicyAlgorithm):
             make_alpha_controller(self.alpha_controller)  # raises naming what is wrong
         if not is_positive_int(self.update_stats_window):
             raise ValueError(f"update_stats_window must be an integer >= 1, got {self.update_stats_window!r}")
+        if self.matmul_precision not in MATMUL_PRECISIONS:
+            raise ValueError(f"matmul_precision must be one of {MATMUL_PRECISIONS}, got {self.matmul_precision!r}")
 
     def _critic_type_options(self) -> dict[str, Any]:
         """
@@ -410,6 +437,10 @@ class DSAC(OffPolicyAlgorithm):
     # --- The update ----------------------------------------------------------------------------
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        with float32_matmul_precision(self.matmul_precision):
+            self._train(gradient_steps, batch_size)
+
+    def _train(self, gradient_steps: int, batch_size: int) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
 
