@@ -126,6 +126,17 @@ PROTOCOLS: dict[str, Protocol] = {
             ),
         },
     ),
+    # Reduced precision (matmul_precision="medium") against float32: the same runs as pendulum's DSAC row
+    "precision-pendulum": Protocol(
+        env="Pendulum-v1",
+        n_timesteps=10_000,
+        seeds=tuple(range(10)),
+        eval_freq=1000,
+        eval_episodes=5,
+        budgets=(2000, 4000, 6000, 10_000),
+        compare_with=(("pendulum", "dsac"),),
+        rows={"dsac-medium": Row("dsac", dict(matmul_precision="medium"), "DSAC, update matmuls at precision 'medium'")},
+    ),
     "idp": Protocol(
         env="InvertedDoublePendulum-v4",
         n_timesteps=50_000,
