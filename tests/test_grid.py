@@ -58,6 +58,11 @@ def test_grid_runs_each_point_once_skips_finished_ones_and_resumes_an_interrupte
     assert "Resuming Pendulum-v1 exp-adaptive seed 0 at 300 steps" in log
     data, _, _ = load_from_zip_file(run / "Pendulum-v1.zip")
     assert data["num_timesteps"] == 400
+
+    # A later call on the same folder with another set of points (here a new variant) runs them
+    output = finish(grid(tmp_path, "--workers", "2", "--variants", "lin-decay", "--seeds", "0"))
+    assert "1 grid points queued" in output and "1 of 1 grid points finished" in output
+    assert (run_folder(tmp_path, "lin-decay", 0) / "Pendulum-v1.zip").is_file()
     assert data["_n_updates"] == 350  # as without the interruption: 250 before the checkpoint, 100 after
     assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [100, 200, 300, 400]
 

@@ -124,7 +124,7 @@ def split(point: str) -> tuple[str, str, int]:
     return env_id, variant, int(seed)
 
 
-def worker(study: optuna.Study, points: list[str], args: argparse.Namespace) -> None:
+def worker(study: optuna.Study, args: argparse.Namespace) -> None:
     """Take waiting grid points until none is left."""
     while study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.WAITING,)):
         trial = study.ask()
@@ -132,7 +132,9 @@ def worker(study: optuna.Study, points: list[str], args: argparse.Namespace) -> 
         if "fixed_params" not in frozen.system_attrs:  # another worker took the last one first
             study.tell(trial, state=optuna.trial.TrialState.FAIL)
             return
-        point = trial.suggest_categorical("point", points)
+        # The queued point itself, not a suggest_categorical over this call's points: a grid folder
+        # that earlier calls filled with other variants, seeds or envs keeps working
+        point = frozen.system_attrs["fixed_params"]["point"]
         try:
             run_point(point, args)
         except BaseException:
@@ -162,7 +164,7 @@ def main(argv: list[str] | None = None) -> None:
     study = open_study(args)
     if not args.join:
         print(f"{enqueue_unfinished(study, points, args.folder)} grid points queued", flush=True)
-    threads = [threading.Thread(target=worker, args=(study, points, args)) for _ in range(args.workers)]
+    threads = [threading.Thread(target=worker, args=(study, args)) for _ in range(args.workers)]
     for thread in threads:
         thread.start()
     for thread in threads:
