@@ -118,6 +118,7 @@ def main(argv: list[str] | None = None) -> None:
         ax.plot(steps, alphas, color="tab:blue", marker=".", label="alpha")
         ax.set_ylabel("alpha", color="tab:blue")
         ax.set_yscale("log")
+        ax.set_ylim(alphas.min() / 2, alphas.max() * 2)  # a clamp line shows only where alpha reaches it
         title = variant
         config = state.get("config")
         if config is not None:
