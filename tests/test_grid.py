@@ -59,10 +59,6 @@ def test_grid_runs_each_point_once_skips_finished_ones_and_resumes_an_interrupte
     data, _, _ = load_from_zip_file(run / "Pendulum-v1.zip")
     assert data["num_timesteps"] == 400
 
-    # A later call on the same folder with another set of points (here a new variant) runs them
-    output = finish(grid(tmp_path, "--workers", "2", "--variants", "lin-decay", "--seeds", "0"))
-    assert "1 grid points queued" in output and "1 of 1 grid points finished" in output
-    assert (run_folder(tmp_path, "lin-decay", 0) / "Pendulum-v1.zip").is_file()
     assert data["_n_updates"] == 350  # as without the interruption: 250 before the checkpoint, 100 after
     assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [100, 200, 300, 400]
 
@@ -85,6 +81,11 @@ def test_grid_runs_each_point_once_skips_finished_ones_and_resumes_an_interrupte
         )
         assert f"| Pendulum-v1 | {variant} | 2 | {finals.mean():.1f} +/- {finals.std():.1f} |" in table
 
+    # A later call on the same folder with another set of points (here a new variant) runs them
+    output = finish(grid(tmp_path, "--workers", "2", "--variants", "lin-decay", "--seeds", "0"))
+    assert "1 grid points queued" in output and "1 of 1 grid points finished" in output
+    assert (run_folder(tmp_path, "lin-decay", 0) / "Pendulum-v1.zip").is_file()
+
 
 def test_two_workers_on_one_store_run_each_point_exactly_once(tmp_path):
     store = str(tmp_path / "queue.log")
@@ -102,7 +103,7 @@ def test_two_workers_on_one_store_run_each_point_exactly_once(tmp_path):
         for t in optuna.load_study(storage=storage, study_name="shared").trials
         if t.state == optuna.trial.TrialState.COMPLETE
     ]
-    assert sorted(t.params["point"] for t in complete) == sorted(f"Pendulum-v1|{v}|{s}" for v, s in POINTS)
+    assert sorted(t.user_attrs["point"] for t in complete) == sorted(f"Pendulum-v1|{v}|{s}" for v, s in POINTS)
 
 
 def test_plot_controllers_keeps_each_variants_epochs_and_draws_from_them(tmp_path):

@@ -135,6 +135,7 @@ def worker(study: optuna.Study, args: argparse.Namespace) -> None:
         # The queued point itself, not a suggest_categorical over this call's points: a grid folder
         # that earlier calls filled with other variants, seeds or envs keeps working
         point = frozen.system_attrs["fixed_params"]["point"]
+        trial.set_user_attr("point", point)
         try:
             run_point(point, args)
         except BaseException:
