@@ -215,7 +215,8 @@ def test_every_yaml_entry_builds_a_model(tmp_path, env_id):
             assert (model.tau, model.reward_scale, model.clip_bound, model.n_envs) == (0.001, 0.2, 10.0, 6)
             assert model.policy.net_arch == [256] * 5
             controllers = [cb for cb in manager.callbacks if type(cb).__name__ == "ExponentialAdaptiveAlpha"]
-            assert len(controllers) == 1 and controllers[0].variance_source == "reward" and controllers[0].beta == 1.0
+            assert len(controllers) == 1 and controllers[0].beta == 1.0
+            assert (controllers[0].variance_source, controllers[0].variance_scale) == ("critic_loss", "relative")
     finally:
         model.env.close()
 
