@@ -72,14 +72,13 @@ BEFORE: dict[str, Any] = dict(
 )
 TQC = Row("tqc", note="sb3-contrib TQC, rl-zoo3 preset")
 
+#: Pendulum-v1's env, budget, seeds and evaluation cadence: shared by the protocols that show each other's rows
+PENDULUM: dict[str, Any] = dict(env="Pendulum-v1", n_timesteps=10_000, seeds=tuple(range(10)), eval_freq=1000, eval_episodes=5)
+
 PROTOCOLS: dict[str, Protocol] = {
     # Issue: "each factor switched alone", against the DSAC settings before the fix
     "ablation-pendulum": Protocol(
-        env="Pendulum-v1",
-        n_timesteps=10_000,
-        seeds=tuple(range(10)),
-        eval_freq=1000,
-        eval_episodes=5,
+        **PENDULUM,
         budgets=(2000, 4000, 6000, 8000, 10_000),
         # DSAC after the fix, SAC and TQC: the same runs as the learning benchmark's
         compare_with=(("pendulum", "dsac"), ("pendulum", "sac"), ("pendulum", "tqc")),
@@ -100,11 +99,7 @@ PROTOCOLS: dict[str, Protocol] = {
         },
     ),
     "pendulum": Protocol(
-        env="Pendulum-v1",
-        n_timesteps=10_000,
-        seeds=tuple(range(10)),
-        eval_freq=1000,
-        eval_episodes=5,
+        **PENDULUM,
         budgets=(2000, 4000, 6000, 10_000),
         rows={
             "dsac": Row("dsac", note="DSAC (Gaussian critic), rl-zoo3 preset"),
@@ -128,11 +123,7 @@ PROTOCOLS: dict[str, Protocol] = {
     ),
     # Reduced precision (matmul_precision="medium") against float32: the same runs as pendulum's DSAC row
     "precision-pendulum": Protocol(
-        env="Pendulum-v1",
-        n_timesteps=10_000,
-        seeds=tuple(range(10)),
-        eval_freq=1000,
-        eval_episodes=5,
+        **PENDULUM,
         budgets=(2000, 4000, 6000, 10_000),
         compare_with=(("pendulum", "dsac"),),
         rows={"dsac-medium": Row("dsac", dict(matmul_precision="medium"), "DSAC, update matmuls at precision 'medium'")},

@@ -6,7 +6,7 @@ The typical values of ``V`` for each signal of the alpha controllers, on one env
 Trains DSAC with the env's rl-zoo3 preset (``hyperparams/dsac.yml``) as the DSAC-T baseline (no
 controller: alpha follows the dual update) and, at every epoch of ``--epoch-length`` env steps
 after learning starts, computes ``V`` of each source over the last ``--window`` values exactly as
-the controllers do (:func:`sb3_dsac.callbacks.population_variance` for ``"reward"`` and
+the controllers do (:func:`sb3_dsac.callbacks.window_variance`: eq. 21 for ``"reward"`` and
 ``"critic_loss"``, the window mean for ``"return"``), in absolute units, relative to the first
 epoch (``variance_scale="relative"``), and over the window's mean square (``V / mean(X^2)``, in
 [0, 1]; for ``"return"``: ``mean(sigma^2) / (mean(sigma^2) + mean(mu)^2)``), a candidate scale.
@@ -23,7 +23,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_dsac.callbacks import VARIANCE_SOURCES, population_variance
+from sb3_dsac.callbacks import VARIANCE_SOURCES, window_second_moment, window_variance
 
 
 class SignalRecorder(BaseCallback):
@@ -60,10 +60,8 @@ class SignalRecorder(BaseCallback):
         self.epoch_start = self.model.num_timesteps
         row = {"step": self.model.num_timesteps, "alpha": self.model.ent_coef_value}
         for source, values in self.signals.items():
-            row[source] = float(np.mean(values)) if source == "return" else population_variance(values)
-            mean_square = (
-                row[source] + float(np.mean(self.q_means)) ** 2 if source == "return" else float(np.mean(np.square(values)))
-            )
+            row[source] = window_variance(source, values)
+            mean_square = window_second_moment(source, values, self.q_means)
             row[f"{source}_over_mean_square"] = row[source] / max(mean_square, 1e-12)
         self.epochs.append(row)
 

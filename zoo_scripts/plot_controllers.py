@@ -5,7 +5,7 @@ What each alpha controller does on one env with its rl-zoo3 preset: alpha, V and
 
 Every variant of ``zoo_scripts.grid`` (the DSAC-T baseline and the paper's four controllers, as
 the grid and ``hyperparams/dsac.yml`` configure them: the Table 2 set on Swimmer and Humanoid, the
-adaptive rules on the predicted return variance over its second moment) trains on the same seed. One row per
+adaptive rules on the grid's ``ADAPTIVE_SIGNAL``) trains on the same seed. One row per
 variant: alpha (left axis) and the controller's ``V`` with the band ``[V_low, V_high]`` (right axis,
 log scale); the baseline row shows its learned alpha. Each row's title gives the share of epochs
 in the band and the longest run of epochs at a clamp. Each variant's epochs are kept in
@@ -80,12 +80,12 @@ def recorded(env_id: str, variant: str, timesteps: int, seed: int, folder: str) 
         saved = json.loads(path.read_text())
         return saved["rows"], saved["state"]
     model, recorder = train(env_id, variant, timesteps, seed, folder, every=1000)
-    state = model.alpha_controller_state or {}
-    state = {key: value for key, value in state.items() if key not in ("signal", "return_mean")}
+    state = {key: value for key, value in (model.alpha_controller_state or {}).items() if key not in ("signal", "return_mean")}
     model.env.close()
+    rows = [list(row) for row in recorder.rows]
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"rows": [list(row) for row in recorder.rows], "state": state}, default=float))
-    return [list(row) for row in recorder.rows], state
+    path.write_text(json.dumps({"rows": rows, "state": state}, default=float))
+    return rows, state
 
 
 def longest_run(flags: np.ndarray) -> int:

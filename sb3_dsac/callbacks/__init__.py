@@ -16,6 +16,8 @@ from sb3_dsac.callbacks.alpha import (
     MultiplicativeAlpha,
     make_alpha_controller,
     population_variance,
+    window_second_moment,
+    window_variance,
 )
 from sb3_dsac.callbacks.q_bias import QBiasCallback, soft_returns
 from sb3_dsac.callbacks.target import STATE_ATTRIBUTE, AlphaTarget, alpha_target
@@ -38,4 +40,6 @@ __all__ = [
     "make_alpha_controller",
     "population_variance",
     "soft_returns",
+    "window_second_moment",
+    "window_variance",
 ]

@@ -45,6 +45,26 @@ def population_variance(values: Iterable[float]) -> float:
     return float(array.var()) if array.size >= 2 else float("nan")
 
 
+def window_variance(source: str, signal: Iterable[float]) -> float:
+    """
+    ``V`` of a window in the signal's units: eq. 21 for ``"reward"`` and ``"critic_loss"``; for
+    ``"return"``, whose values are already variances (the batch mean of sigma^2 of each update), their mean.
+    """
+    return float(np.mean(list(signal))) if source == "return" else population_variance(signal)
+
+
+def window_second_moment(source: str, signal: Iterable[float], return_means: Iterable[float] = ()) -> float:
+    """
+    The divisor of ``variance_scale="mean_square"``: the window's mean square; for ``"return"``, the
+    predicted second moment ``mean(sigma^2) + mean(mu)^2`` (``return_means``: the critic's mean return
+    of the same updates).
+    """
+    if source == "return":
+        means = list(return_means)
+        return window_variance(source, signal) + (float(np.mean(means)) ** 2 if means else 0.0)
+    return float(np.mean(np.square(list(signal))))
+
+
 #: Arguments every controller has; :attr:`AlphaController.rule_params` adds the rule's own.
 BASE_PARAMS = (
     "variance_source", "variance_scale", "window", "epoch_length", "initial_alpha", "alpha_min", "alpha_max", "v_low",
@@ -240,25 +260,14 @@ class AlphaController(BaseCallback, ABC):
         if self.variance_source == "return" and self.variance_scale == "mean_square":
             self.state["return_mean"].extend(self.target.update_signal("return_mean", n_new))
 
-    def raw_variance(self) -> float:
-        """``V`` of the window in the signal's units (eq. 21; the window mean for ``"return"``)."""
-        signal = self.state["signal"]
-        return float(np.mean(signal)) if self.variance_source == "return" else population_variance(signal)
-
-    def second_moment(self, raw: float) -> float:
-        """The window's mean square, ``variance_scale="mean_square"``'s divisor (``raw`` is :meth:`raw_variance`)."""
-        if self.variance_source == "return":
-            means = self.state["return_mean"]
-            return raw + (float(np.mean(means)) ** 2 if means else 0.0)
-        return float(np.mean(np.square(self.state["signal"])))
-
     def scaled(self, raw: float) -> float:
-        """``V`` on the scale of ``variance_scale`` (the reference of ``"relative"`` must be set)."""
+        """``V`` (``raw``, in the signal's units) on the scale of ``variance_scale`` (``"relative"``'s reference set)."""
         if not self.uses_variance or self.variance_scale == "absolute":
             return raw
         if self.variance_scale == "relative":
             return raw / self.state["reference"]
-        return raw / max(self.second_moment(raw), 1e-12)
+        second_moment = window_second_moment(self.variance_source, self.state["signal"], self.state["return_mean"])
+        return raw / max(second_moment, 1e-12)
 
     def _epoch_due(self) -> bool:
         if self.epoch_length == "episode":
@@ -279,7 +288,7 @@ class AlphaController(BaseCallback, ABC):
             # Re-assert alpha before this train(): SAC / TQC may run their own dual step
             self.target.set_alpha(self.state["alpha"])
             return
-        raw = self.raw_variance()
+        raw = window_variance(self.variance_source, self.state["signal"])
         self.state.update(episodes=0, epoch_start=self.model.num_timesteps)
         if self.uses_variance and self.variance_scale == "relative" and self.state["reference"] is None:
             # The reference epoch: measure V_0, leave alpha as it is
