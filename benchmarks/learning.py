@@ -13,6 +13,11 @@ skips finished runs and resumes interrupted ones from their last checkpoint, so 
 continues a grid after a reboot; runs start seed by seed, so a partial grid is balanced across rows.
 Evaluation is rl-zoo3's: deterministic actions on a separate env, every ``eval_freq`` env steps.
 
+A finished run's evaluations are also kept in the repository, in
+``docs/results/learning_runs/<protocol>/<env>/<row>/seed<seed>.json`` (steps, per-episode returns and
+the commit it ran on; ``collect`` copies the finished runs of a folder there). ``report`` and ``run``
+read that archive too: a run found there counts as finished, so losing ``logs/`` loses no result.
+
 DSAC rows read ``hyperparams/dsac.yml``; SAC and TQC rows read rl-zoo3's own presets, through
 ``benchmarks/hyperparams/`` for the envs rl-zoo3 has no entry for (see the files).
 """
@@ -31,6 +36,8 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
+#: The finished runs' evaluations, committed (see the module docstring)
+ARCHIVE = ROOT / "docs" / "results" / "learning_runs"
 #: Presets of SAC and TQC for envs that rl-zoo3's own files lack (rl-zoo3's "mujoco-defaults").
 EXTRA_CONFIGS = Path(__file__).resolve().parent / "hyperparams"
 
@@ -154,8 +161,35 @@ def run_folder(folder: Path, protocol: str, row: str, seed: int) -> Path:
     return folder / protocol / spec.env / row / f"seed{seed}" / spec.rows[row].algo / f"{spec.env}_1"
 
 
-def is_finished(folder: Path, protocol: str, row: str, seed: int) -> bool:
+def has_final_model(folder: Path, protocol: str, row: str, seed: int) -> bool:
     return (run_folder(folder, protocol, row, seed) / f"{PROTOCOLS[protocol].env}.zip").is_file()
+
+
+def archive_file(protocol: str, row: str, seed: int) -> Path:
+    return ARCHIVE / protocol / PROTOCOLS[protocol].env / row / f"seed{seed}.json"
+
+
+def is_finished(folder: Path, protocol: str, row: str, seed: int) -> bool:
+    """The run ended (its final model is in ``folder``) or its evaluations are in the archive."""
+    return has_final_model(folder, protocol, row, seed) or archive_file(protocol, row, seed).is_file()
+
+
+def current_commit() -> str:
+    result = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    return result.stdout.strip() or "unknown"
+
+
+def archive_run(folder: Path, protocol: str, row: str, seed: int, commit: str) -> Path:
+    """Copy a finished run's ``evaluations.npz`` into the archive as JSON (steps, returns, lengths, commit)."""
+    data = np.load(run_folder(folder, protocol, row, seed) / "evaluations.npz")
+    record = dict(
+        protocol=protocol, env=PROTOCOLS[protocol].env, row=row, seed=seed, commit=commit,
+        timesteps=data["timesteps"].tolist(), results=data["results"].tolist(), ep_lengths=data["ep_lengths"].tolist(),
+    )  # fmt: skip
+    path = archive_file(protocol, row, seed)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record) + "\n")
+    return path
 
 
 def config_file(algo: str, env_id: str) -> str | None:
@@ -189,6 +223,8 @@ def run_point(folder: Path, protocol: str, row: str, seed: int) -> str:
     with open(log, "a") as output:
         result = subprocess.run(point_command(folder, protocol, row, seed), stdout=output, stderr=subprocess.STDOUT, env=env)
     status = "finished" if result.returncode == 0 else f"failed ({result.returncode}, see {log})"
+    if result.returncode == 0:
+        archive_run(folder, protocol, row, seed, current_commit())
     print(f"{protocol} {row} seed {seed}: {status}", flush=True)
     return status
 
@@ -203,20 +239,25 @@ def points(protocols: list[str], rows: list[str] | None, seeds: list[int] | None
     return todo
 
 
-def final_returns(run: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Evaluation steps and the mean return of each evaluation of one run."""
-    data = np.load(run / "evaluations.npz")
-    return data["timesteps"], data["results"].mean(axis=1)
+def evaluations(folder: Path, protocol: str, row: str, seed: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """Evaluation steps and mean returns of a finished run (from ``folder``, else the archive); None if unfinished."""
+    if has_final_model(folder, protocol, row, seed):
+        data = np.load(run_folder(folder, protocol, row, seed) / "evaluations.npz")
+        return data["timesteps"], data["results"].mean(axis=1)
+    if archive_file(protocol, row, seed).is_file():
+        record = json.loads(archive_file(protocol, row, seed).read_text())
+        return np.array(record["timesteps"]), np.array(record["results"]).mean(axis=1)
+    return None
 
 
 def scores_at(folder: Path, protocol: str, row: str, budget: int) -> np.ndarray:
     """Each finished seed's evaluation return at ``budget`` env steps."""
     values = []
     for seed in PROTOCOLS[protocol].seeds:
-        run = run_folder(folder, protocol, row, seed)
-        if not is_finished(folder, protocol, row, seed):
+        run = evaluations(folder, protocol, row, seed)
+        if run is None:
             continue  # running or not started: only whole runs count
-        steps, returns = final_returns(run)
+        steps, returns = run
         if budget in steps:
             values.append(float(returns[list(steps).index(budget)]))
     return np.array(values)
@@ -330,7 +371,7 @@ def plot_curves(folder: Path, protocol: str, path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("command", choices=("run", "report", "list"))
+    parser.add_argument("command", choices=("run", "report", "list", "collect"))
     parser.add_argument("--protocols", nargs="+", default=["pendulum", "idp", "hopper"], choices=list(PROTOCOLS))
     parser.add_argument("--rows", nargs="+", default=None, help="only these rows")
     parser.add_argument("--seeds", nargs="+", type=int, default=None, help="only these seeds")
@@ -340,12 +381,18 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--markdown", default=None, help="report: also write the tables to <output>/<this name>")
     parser.add_argument("--title", default="Learning benchmark", help="report: the heading of the markdown file")
     parser.add_argument("--preamble", default="", help="report: text under the heading (what ran, on which commit)")
+    parser.add_argument("--commit", default=None, help="collect: the commit the runs ran on (default: this checkout's)")
     args = parser.parse_args(argv)
     folder = Path(args.folder)
     todo = points(args.protocols, args.rows, args.seeds)
     if args.command == "list":
         for point in todo:
             print(*point, "finished" if is_finished(folder, *point) else "to do")
+    elif args.command == "collect":
+        found = [p for p in todo if has_final_model(folder, *p) and not archive_file(*p).is_file()]
+        for point in found:
+            print("archived", archive_run(folder, *point, args.commit or current_commit()))
+        print(f"{len(found)} runs archived")
     elif args.command == "run":
         left = [p for p in todo if not is_finished(folder, *p)]
         print(f"{len(todo) - len(left)} of {len(todo)} runs finished; {len(left)} to go on {args.workers} workers", flush=True)

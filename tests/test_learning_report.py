@@ -1,5 +1,8 @@
 """The learning benchmark's scoring: rliable's IQM and its bootstrap interval, and the run layout it reads."""
 
+import json
+import shutil
+
 import numpy as np
 import pytest
 
@@ -28,3 +31,28 @@ def test_runs_are_ordered_seed_by_seed_in_their_own_folders(tmp_path):
     assert todo[:3] == [("idp", "dsac", 0), ("idp", "sac", 0), ("idp", "tqc", 0)] and len(todo) == 15
     folder = run_folder(tmp_path, "idp", "tqc", 3)
     assert folder == tmp_path / "idp" / "InvertedDoublePendulum-v4" / "tqc" / "seed3" / "tqc" / "InvertedDoublePendulum-v4_1"
+
+
+def test_a_finished_run_is_archived_and_still_counts_when_its_folder_is_gone(tmp_path, monkeypatch):
+    import benchmarks.learning as learning
+
+    monkeypatch.setattr(learning, "ARCHIVE", tmp_path / "archive")
+    folder = tmp_path / "logs"
+    run = run_folder(folder, "idp", "dsac", 2)
+    run.mkdir(parents=True)
+    steps = np.arange(5000, 50_001, 5000)
+    results = np.linspace(100.0, 9000.0, len(steps))[:, None] + np.arange(10.0)  # 10 episodes per evaluation
+    np.savez(run / "evaluations.npz", timesteps=steps, results=results, ep_lengths=np.ones_like(results))
+    assert not learning.is_finished(folder, "idp", "dsac", 2)  # no final model yet: still running
+    (run / "InvertedDoublePendulum-v4.zip").write_bytes(b"")
+    assert learning.is_finished(folder, "idp", "dsac", 2)
+    assert learning.scores_at(folder, "idp", "dsac", 50_000) == pytest.approx([9004.5])
+
+    learning.main(["collect", "--protocols", "idp", "-f", str(folder), "--commit", "abc1234"])
+    archived = learning.archive_file("idp", "dsac", 2)
+    assert archived == tmp_path / "archive" / "idp" / "InvertedDoublePendulum-v4" / "dsac" / "seed2.json"
+    shutil.rmtree(folder)
+    assert learning.is_finished(folder, "idp", "dsac", 2) and not learning.is_finished(folder, "idp", "dsac", 3)
+    assert learning.scores_at(folder, "idp", "dsac", 50_000) == pytest.approx([9004.5])
+    assert learning.scores_at(folder, "idp", "dsac", 20_000) == pytest.approx([results[3].mean()])
+    assert json.loads(archived.read_text())["commit"] == "abc1234"
