@@ -14,6 +14,10 @@ TQC runs with 2 critics of 25 quantiles (sb3-contrib's defaults), DSAC-quantile 
 ``sbx-sac`` and ``sbx-tqc`` are SBX's (``pip install sbx-rl``, JAX) SAC and TQC with the same nets
 (GELU as torch's exact erf form) and, with ``--threads 1``, single-threaded XLA; without sbx they
 are skipped with a message. ``--policy-delay`` sets DSAC's (and SBX SAC's) actor delay.
+
+With ``--threads 1`` the whole process is pinned to one CPU (``--cpu``): JAX runs its computations
+on a thread of its own beside Python's, so unpinned, SBX used 1.6 cores here where torch uses one.
+The script prints each algorithm's CPU time over wall time, which shows what it used.
 """
 
 import argparse
@@ -36,7 +40,7 @@ NETS: dict[str, dict[str, Any]] = {
     "sb3": dict(net_arch=[256, 256], activation_fn=nn.ReLU),
     "paper": dict(net_arch=[256] * 5, activation_fn=nn.GELU),
 }
-ALGOS = ("dsac", "dsac-quantile", "sac", "tqc", "sbx-sac", "sbx-tqc")
+ALGOS = ("dsac", "dsac-quantile", "sac", "tqc", "sbx-sac", "sbx-tqc", "dsac-medium", "dsac-quantile-medium")
 #: The pairs whose ratio the table reports (when both ran)
 RATIOS = (
     ("dsac", "sac"),
@@ -44,6 +48,8 @@ RATIOS = (
     ("dsac-quantile", "tqc"),
     ("dsac", "sbx-sac"),
     ("dsac-quantile", "sbx-tqc"),
+    ("dsac-medium", "sbx-sac"),
+    ("dsac-quantile-medium", "sbx-tqc"),
 )
 #: Quantiles per critic of DSAC-quantile and TQC (TQC's default)
 N_QUANTILES = 25
@@ -61,12 +67,12 @@ def make_model(algo: str, env_id: str, net: str, learning_starts: int, seed: int
     """Build one model with the shared settings of the comparison."""
     common = dict(batch_size=256, learning_starts=learning_starts, train_freq=1, gradient_steps=1, seed=seed, verbose=0)
     policy_kwargs = dict(NETS[net])
-    if algo == "dsac":
-        return DSAC("MlpPolicy", env_id, policy_kwargs=policy_kwargs, policy_delay=policy_delay, **common)
-    if algo == "dsac-quantile":
+    if algo.startswith("dsac"):  # "-medium": the update's matmuls at precision "medium" (bfloat16)
+        precision = "medium" if algo.endswith("-medium") else None
+        quantile = dict(critic_type="quantile", n_quantiles=N_QUANTILES) if "quantile" in algo else {}
         return DSAC(
-            "MlpPolicy", env_id, critic_type="quantile", n_quantiles=N_QUANTILES, policy_kwargs=policy_kwargs,
-            policy_delay=policy_delay, **common,
+            "MlpPolicy", env_id, policy_kwargs=policy_kwargs, policy_delay=policy_delay, matmul_precision=precision,
+            **quantile, **common,
         )  # fmt: skip
     if algo == "sbx-sac":
         import sbx
@@ -83,22 +89,34 @@ def make_model(algo: str, env_id: str, net: str, learning_starts: int, seed: int
     raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
 
 
-def timed_chunk(model: Any, steps: int) -> float:
-    """Train ``steps`` more env steps and return the steps per second."""
-    start = time.perf_counter()
+def timed_chunk(model: Any, steps: int) -> tuple[float, float]:
+    """Train ``steps`` more env steps; return the steps per second and the process's CPU time over wall time."""
+    start, cpu = time.perf_counter(), time.process_time()
     model.learn(steps, reset_num_timesteps=False)
-    return steps / (time.perf_counter() - start)
+    wall = time.perf_counter() - start
+    return steps / wall, (time.process_time() - cpu) / wall
 
 
-def run(env_id: str, net: str, algos: list[str], args: argparse.Namespace) -> dict[str, float]:
+def pin_to_cpu(cpu: int) -> None:
+    """Pin every thread of this process, and the threads it starts later, to one CPU."""
+    for thread in os.listdir("/proc/self/task"):
+        os.sched_setaffinity(int(thread), {cpu})
+
+
+def run(env_id: str, net: str, algos: list[str], args: argparse.Namespace) -> tuple[dict[str, float], dict[str, float]]:
+    """Median steps/s and median CPU/wall of each algorithm over the interleaved rounds."""
     models = {algo: make_model(algo, env_id, net, args.learning_starts, args.seed, args.policy_delay) for algo in algos}
     for model in models.values():  # warm-up: fill learning_starts, first updates
         model.learn(args.learning_starts + args.warmup)
     rates: dict[str, list[float]] = {algo: [] for algo in algos}
+    cpu_use: dict[str, list[float]] = {algo: [] for algo in algos}
     for _ in range(args.rounds):
         for algo, model in models.items():
-            rates[algo].append(timed_chunk(model, args.chunk))
-    return {algo: statistics.median(values) for algo, values in rates.items()}
+            rate, cpu = timed_chunk(model, args.chunk)
+            rates[algo].append(rate)
+            cpu_use[algo].append(cpu)
+    median = statistics.median
+    return {algo: median(rates[algo]) for algo in algos}, {algo: median(cpu_use[algo]) for algo in algos}
 
 
 def main() -> None:
@@ -112,11 +130,13 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--cpu", type=int, default=max(os.sched_getaffinity(0)), help="the CPU of a --threads 1 run")
     parser.add_argument("--policy-delay", type=int, default=1, help="DSAC's and SBX SAC's actor delay")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
-    if args.threads == 1:  # before jax is imported: XLA single-threaded, as torch
+    if args.threads == 1:  # before jax is imported: XLA single-threaded, as torch, and all on one CPU
         os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+        pin_to_cpu(args.cpu)
     warnings.filterwarnings("ignore", category=DeprecationWarning)
     if any(algo.startswith("sbx-") for algo in args.algos):
         try:
@@ -129,12 +149,16 @@ def main() -> None:
     header = ["env", "nets"] + [f"{a} steps/s" for a in args.algos] + [f"{a} / {b}" for a, b in ratios]
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
+    notes = []
     for env_id in args.envs:
         for net in args.nets:
-            medians = run(env_id, net, args.algos, args)
+            medians, cpu_use = run(env_id, net, args.algos, args)
             cells = [env_id, net] + [f"{medians[a]:.1f}" for a in args.algos]
             cells += [f"{medians[a] / medians[b]:.2f}x" for a, b in ratios]
             print("| " + " | ".join(cells) + " |", flush=True)
+            notes.append(f"{env_id} {net}: " + ", ".join(f"{a} {cpu_use[a]:.2f}" for a in args.algos))
+    print("\nCPU time / wall time (median over the rounds; 1.00 = one core busy):")
+    print("\n".join(notes))
 
 
 if __name__ == "__main__":

@@ -49,13 +49,14 @@ class BatchedLinear(nn.Module):
         ``torch.cat`` copy is made, and a gradient with respect to one input (the actions, in the
         actor loss) costs a product with its own rows only.
         """
-        out, start = self.bias, 0
-        for x in inputs:
-            stop = start + x.shape[-1]
-            out = th.baddbmm(out, x.unsqueeze(0).expand(self.n_members, *x.shape), self.weight[:, start:stop])
-            start = stop
-        if start != self.in_features:
-            raise ValueError(f"inputs have {start} features in all, the layer expects {self.in_features}")
+        sizes = [x.shape[-1] for x in inputs]
+        if sum(sizes) != self.in_features:
+            raise ValueError(f"inputs have {sum(sizes)} features in all, the layer expects {self.in_features}")
+        # split, not slicing: the weight's gradient is then one cat of the blocks' gradients, where
+        # each slice's backward would fill a zero tensor of the whole weight and add them up
+        out = self.bias
+        for x, rows in zip(inputs, self.weight.split(sizes, dim=1), strict=True):
+            out = th.baddbmm(out, x.unsqueeze(0).expand(self.n_members, *x.shape), rows)
         return out
 
     def extra_repr(self) -> str:

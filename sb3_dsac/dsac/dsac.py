@@ -19,6 +19,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayB
 from stable_baselines3.common.utils import get_parameters_by_name
 
 from sb3_dsac.callbacks import make_alpha_controller
+from sb3_dsac.common.buffers import DSACReplayBuffer
 from sb3_dsac.common.checks import is_finite_number, is_non_negative_int, is_positive_int, is_positive_number
 from sb3_dsac.common.critic_types import CRITIC_TYPES, check_critic_type
 from sb3_dsac.common.distribution import ReturnDistribution, SoftTDTarget, update_running_std
@@ -100,7 +101,9 @@ class DSAC(OffPolicyAlgorithm):
     :param train_freq: Update the model every ``train_freq`` steps, or ``(n, "episode")``
     :param gradient_steps: Gradient steps after each rollout (-1: as many as env steps collected)
     :param action_noise: Optional action noise for exploration
-    :param replay_buffer_class: Replay buffer class (for instance ``HerReplayBuffer``)
+    :param replay_buffer_class: Replay buffer class (for instance ``HerReplayBuffer``); None takes
+        :class:`~sb3_dsac.common.buffers.DSACReplayBuffer` for ``Box`` observations (SB3's, storing
+        float64 observations as float32), and SB3's choice otherwise
     :param replay_buffer_kwargs: Keyword arguments of the replay buffer
     :param optimize_memory_usage: Memory efficient replay buffer variant
     :param n_steps: n-step returns (``NStepReplayBuffer``); its per-transition discounts are honoured
@@ -365,6 +368,10 @@ class DSAC(OffPolicyAlgorithm):
         if self.update_stats.critic_loss.maxlen != self.update_stats_window or not hasattr(self.update_stats, "q_mean"):
             old, self.update_stats = self.update_stats, UpdateStatistics(self.update_stats_window)
             self.update_stats.extend_from(old)
+        if self.replay_buffer_class is None and self.n_steps == 1 and isinstance(self.observation_space, spaces.Box):
+            self.replay_buffer_class = DSACReplayBuffer
+            if self._vec_normalize_env is not None:  # it normalises the stored raw observations in float64
+                self.replay_buffer_kwargs = {"float32_observations": False, **self.replay_buffer_kwargs}
         super()._setup_model()
         self._create_aliases()
         self.batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])

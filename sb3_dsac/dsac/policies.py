@@ -35,6 +35,15 @@ class DSACActor(Actor):
     #: The epsilon of SB3's squash correction
     SQUASH_EPS = 1e-6
 
+    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        """SB3's actions (``tanh(mu)``, or ``tanh(mu + sigma * noise)``, the same draw), without a ``Normal``."""
+        if self.use_sde:
+            return super().forward(obs, deterministic)
+        mean_actions, log_std, _ = self.get_action_dist_params(obs)
+        if deterministic:
+            return th.tanh(mean_actions)
+        return th.tanh(mean_actions + log_std.exp() * th.randn_like(mean_actions))
+
     def action_log_prob(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
         if self.use_sde:
             return super().action_log_prob(obs)
@@ -153,6 +162,14 @@ class DSACPolicy(SACPolicy):
             activation_fn=activation_fn,
             **kwargs,
         )
+
+    def set_training_mode(self, mode: bool) -> None:
+        """
+        SB3's, skipped when the actor and the critics are in ``mode`` already: SB3 calls it before
+        every prediction and every ``train()``, and each call walks every module (about 0.2 ms).
+        """
+        if not (self.training == mode and self.actor.training == mode and self.critic.training == mode):
+            super().set_training_mode(mode)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
