@@ -85,13 +85,29 @@ def test_the_actor_draws_the_actions_of_sb3s_actor():
     assert not th.equal(model.actor(obs), model.actor(obs))  # stochastic
 
 
-def test_training_mode_reaches_every_module():
+class CountingNorm(th.nn.BatchNorm1d):
+    """A module with its own ``train()``, which must still be called."""
+
+    calls = 0
+
+    def train(self, mode: bool = True):
+        CountingNorm.calls += 1
+        return super().train(mode)
+
+
+def test_training_mode_reaches_every_module_and_a_batch_norm_follows_it():
     model = DSAC("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8]), seed=0)
+    model.actor.latent_pi.append(CountingNorm(8))
     for mode in (False, False, True, True, False):
         model.policy.set_training_mode(mode)
         assert model.policy.training == mode
         assert all(module.training == mode for module in [*model.actor.modules(), *model.critic.modules()])
+    assert CountingNorm.calls == 3  # only the three changes of mode
     assert not any(module.training for module in model.critic_target.modules())
+    # Evaluation mode uses the running statistics: the same actions for one observation alone or in a batch
+    model.policy.set_training_mode(False)
+    obs = th.randn(16, 3)
+    th.testing.assert_close(model.actor(obs, deterministic=True)[:1], model.actor(obs[:1], deterministic=True))
 
 
 def test_a_float64_env_trains_to_the_same_parameters_as_before_the_buffer_change():

@@ -55,6 +55,61 @@ def test_quantile_huber_loss_value_and_gradient_equal_sb3_contrib():
     assert th.allclose(current.grad, reference.grad, atol=1e-6)
 
 
+def pairwise_quantile_huber_loss(current: th.Tensor, target: th.Tensor) -> th.Tensor:
+    """The formula term by term, on the ``(..., N, N')`` pairs, in float64 (the reference of the tests)."""
+    current, target = current.double(), target.double()
+    taus = (th.arange(current.shape[-1], dtype=th.float64) + 0.5) / current.shape[-1]
+    u = target.unsqueeze(-2) - current.unsqueeze(-1)
+    huber = th.where(u.abs() <= 1, 0.5 * u.square(), u.abs() - 0.5)
+    weight = (taus.unsqueeze(-1) - (u < 0).double()).abs()
+    return (weight * huber).sum(dim=-2).mean()
+
+
+@pytest.mark.parametrize(
+    "current_shape, target_shape, offset",
+    [((256, 2, 25), (256, 1, 25), 0.0), ((64, 2, 25), (64, 1, 46), 2000.0), ((16, 2, 7), (16, 2, 9), -50.0),
+     ((32, 25), (32, 30), 0.0), ((8, 3, 5), (8, 1, 12), 1e4)],
+)  # fmt: skip
+def test_quantile_huber_loss_matches_sb3_contrib_at_every_shape_and_scale(current_shape, target_shape, offset):
+    """Targets of another count, per-critic targets, 2-D inputs, returns in the thousands."""
+    from sb3_contrib.common.utils import quantile_huber_loss as contrib_loss
+
+    th.manual_seed(1)
+    current = (offset + 3 * th.randn(*current_shape)).requires_grad_(True)
+    reference = current.detach().double().requires_grad_(True)
+    target = offset + 3 * th.randn(*target_shape)
+    loss = quantile_huber_loss(current, target)
+    expected = contrib_loss(reference, target.double(), sum_over_quantiles=True)
+    loss.backward()
+    expected.backward()
+    assert loss.dtype == th.float32 and current.grad.dtype == th.float32
+    assert loss.item() == pytest.approx(expected.item(), rel=1e-6)
+    assert th.allclose(current.grad.double(), reference.grad, rtol=1e-5, atol=1e-9)
+
+
+def test_quantile_huber_loss_at_ties_and_run_boundaries():
+    """Targets equal to each other and exactly at u = -1, 0 and 1 from the online quantiles."""
+    current = th.tensor([[[0.0, 1.0, 2.0, 2.0, 3.5]]], requires_grad=True)
+    target = th.tensor([[[-1.0, 0.0, 1.0, 1.0, 2.0, 3.0, 3.0, 4.5]]])
+    reference = current.detach().double().requires_grad_(True)
+    loss, expected = quantile_huber_loss(current, target), pairwise_quantile_huber_loss(reference, target)
+    loss.backward()
+    expected.backward()
+    assert loss.item() == pytest.approx(expected.item(), rel=1e-7)
+    assert th.allclose(current.grad.double(), reference.grad, atol=1e-8)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_a_non_finite_target_makes_the_loss_non_finite(bad):
+    """The training loop's finite check must see it, wherever the bad target sorts to."""
+    target = th.zeros(4, 1, 6)
+    target[2, 0, 3] = bad
+    assert not th.isfinite(quantile_huber_loss(th.zeros(4, 2, 5), target))
+    current = th.zeros(4, 2, 5)
+    current[1, 1, 0] = bad
+    assert not th.isfinite(quantile_huber_loss(current, th.zeros(4, 1, 6)))
+
+
 def test_quantile_targets_take_the_per_quantile_twin_minimum_and_mask_terminals():
     next_quantiles = th.tensor([[[1.0, 5.0, 6.0], [2.0, 3.0, 9.0]], [[1.0, 2.0, 3.0], [0.0, 4.0, 4.0]]])
     next_log_prob = th.tensor([[1.0], [2.0]])

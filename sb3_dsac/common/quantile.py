@@ -8,7 +8,11 @@ The quantile Huber loss (kappa = 1, midpoints ``tau_hat_j = (2j + 1) / 2N``, asy
 and Ma et al.). It is not reused as it is: autograd through it keeps a dozen
 ``(batch, critics, N, N')`` tensors for the backward pass, which made the quantile update 1.6x
 slower than the Gaussian one here. :func:`quantile_huber_loss` computes the value and its
-closed-form gradient in one pass; the tests check both against sb3-contrib's function.
+closed-form gradient without any ``(N, N')`` pairwise tensor: with the targets sorted, the pairs
+of each online quantile ``q_j`` fall into four runs of targets (``u < -1``, ``-1 <= u < 0``,
+``0 <= u <= 1``, ``u > 1``) found by ``searchsorted``, and the loss's sums over each run are
+closed forms in the run's count and its prefix sums of ``t`` and ``t^2`` (float64). The tests
+check value and gradient against sb3-contrib's function and the pairwise formula.
 """
 
 from typing import ClassVar
@@ -22,21 +26,59 @@ from sb3_dsac.common.risk import RiskMeasure
 __all__ = ["QuantileReturns", "quantile_huber_loss", "quantile_td_targets"]
 
 
+def _sums_over_target_runs(current: th.Tensor, target: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """
+    ``sum_k |tau_j - 1{u_jk < 0}| huber(u_jk)`` and ``sum_k |tau_j - 1{u_jk < 0}| clip(u_jk, -1, 1)`` for
+    every online quantile ``j``, ``u_jk = target_k - current_j``, in float64, from the sorted targets.
+
+    The four runs of sorted targets, by ``u``: ``u < -1`` (huber ``-u - 1/2``, clip -1, weight
+    ``1 - tau``), ``-1 <= u < 0`` (``u^2 / 2``, ``u``, ``1 - tau``), ``0 <= u <= 1`` (``u^2 / 2``,
+    ``u``, ``tau``), ``u > 1`` (``u - 1/2``, 1, ``tau``); both pieces agree at every boundary, so
+    where a target equal to a boundary goes does not matter.
+    """
+    lead = th.broadcast_shapes(current.shape[:-1], target.shape[:-1])
+    n_quantiles, n_targets = current.shape[-1], target.shape[-1]
+    q = current.detach().double().expand(*lead, n_quantiles)
+    t = th.sort(target.double(), dim=-1).values.expand(*lead, n_targets).contiguous()
+    zero = t.new_zeros(*lead, 1)
+    sum_t = th.cat([zero, t.cumsum(-1)], dim=-1)  # sum_t[..., i] = sum of the i smallest targets
+    sum_t2 = th.cat([zero, t.square().cumsum(-1)], dim=-1)
+    # Run boundaries: the number of targets below q - 1, below q, and at most q + 1
+    bounds = th.searchsorted(t, th.cat([q - 1.0, q], dim=-1)).split(n_quantiles, dim=-1)
+    bounds = (*bounds, th.searchsorted(t, q + 1.0, right=True))
+    below_1, below_0, upto_1 = (b.to(t.dtype) for b in bounds)
+    at = [(th.gather(sum_t, -1, b), th.gather(sum_t2, -1, b)) for b in bounds]
+    (s_a, s2_a), (s_b, s2_b), (s_c, s2_c) = at
+    s_all = sum_t[..., -1:]
+
+    # Sums of u and u^2 / 2 over a run [i, i') of n targets: S - n q and (S2 - 2 q S + n q^2) / 2
+    def half_square(s2: th.Tensor, s1: th.Tensor, n: th.Tensor) -> th.Tensor:
+        return 0.5 * (s2 - 2.0 * q * s1 + n * q.square())
+
+    n_mid_neg, n_mid_pos, n_above = below_0 - below_1, upto_1 - below_0, n_targets - upto_1
+    huber_neg = below_1 * (q - 0.5) - s_a + half_square(s2_b - s2_a, s_b - s_a, n_mid_neg)
+    huber_pos = half_square(s2_c - s2_b, s_c - s_b, n_mid_pos) + (s_all - s_c) - n_above * (q + 0.5)
+    clip_neg = -below_1 + (s_b - s_a) - n_mid_neg * q
+    clip_pos = (s_c - s_b) - n_mid_pos * q + n_above
+    taus = (th.arange(n_quantiles, device=q.device, dtype=q.dtype) + 0.5) / n_quantiles
+    weighted_huber = (1.0 - taus) * huber_neg + taus * huber_pos
+    weighted_clip = (1.0 - taus) * clip_neg + taus * clip_pos
+    return weighted_huber, weighted_clip
+
+
 class _QuantileHuberLoss(th.autograd.Function):
     """Value and gradient of the quantile Huber loss; ``target`` gets no gradient."""
 
     @staticmethod
     def forward(ctx, current: th.Tensor, target: th.Tensor) -> th.Tensor:  # type: ignore[override]
-        n_quantiles = current.shape[-1]
-        taus = ((th.arange(n_quantiles, device=current.device, dtype=current.dtype) + 0.5) / n_quantiles).unsqueeze(-1)
-        # u = target - current, shaped (..., N, N')
-        delta = target.unsqueeze(-2) - current.unsqueeze(-1)
-        clipped = delta.clamp(-1.0, 1.0)  # c = d huber / du
-        huber = clipped * th.add(delta, clipped, alpha=-0.5)  # huber(u) = c (u - c / 2)
-        weight = th.where(delta < 0, 1.0 - taus, taus)  # |tau - 1{u < 0}|
-        scale = n_quantiles / delta.numel()  # sum over the online quantiles, mean over the rest
-        ctx.save_for_backward(th.linalg.vecdot(weight, clipped, dim=-1).mul_(-scale))
-        return th.vdot(weight.reshape(-1), huber.reshape(-1)) * scale
+        weighted_huber, weighted_clip = _sums_over_target_runs(current, target)
+        # Summed over the online quantiles, averaged over the targets and the leading dimensions
+        scale = 1.0 / (weighted_huber[..., 0].numel() * target.shape[-1])
+        grad = (weighted_clip * -scale).to(current.dtype)  # d u / d current = -1
+        if grad.shape != current.shape:  # targets with more leading dimensions than current
+            grad = grad.sum_to_size(current.shape)
+        ctx.save_for_backward(grad)
+        return (weighted_huber.sum() * scale).to(current.dtype)
 
     @staticmethod
     def backward(ctx, grad_output: th.Tensor) -> tuple[th.Tensor, None]:  # type: ignore[override]

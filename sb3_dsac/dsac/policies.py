@@ -165,11 +165,21 @@ class DSACPolicy(SACPolicy):
 
     def set_training_mode(self, mode: bool) -> None:
         """
-        SB3's, skipped when the actor and the critics are in ``mode`` already: SB3 calls it before
-        every prediction and every ``train()``, and each call walks every module (about 0.2 ms).
+        SB3's: the actor and the critics (not the target critics) in training or evaluation mode.
+
+        SB3 switches the mode before every rollout step and every ``train()``, and ``nn.Module.train``
+        goes through ``Module.__setattr__`` for each module (about 0.15 ms per switch here). So the
+        call returns at once when the mode is already set, and sets the flag directly on every
+        module that keeps ``nn.Module.train``; a module with its own ``train()`` gets it called.
         """
-        if not (self.training == mode and self.actor.training == mode and self.critic.training == mode):
-            super().set_training_mode(mode)
+        if self.training == mode and self.actor.training == mode and self.critic.training == mode:
+            return
+        for module in (*self.actor.modules(), *self.critic.modules()):
+            if type(module).train is nn.Module.train:
+                module.__dict__["training"] = mode
+            else:
+                module.train(mode)
+        self.training = mode
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
