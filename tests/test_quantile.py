@@ -75,7 +75,9 @@ def test_quantile_huber_loss_matches_sb3_contrib_at_every_shape_and_scale(curren
     from sb3_contrib.common.utils import quantile_huber_loss as contrib_loss
 
     th.manual_seed(1)
-    current = (offset + 3 * th.randn(*current_shape)).requires_grad_(True)
+    # As the critics give it: a transposed view (n_critics first in memory)
+    current = (offset + 3 * th.randn(*current_shape)).transpose(0, -2).contiguous().transpose(0, -2)
+    current.requires_grad_(True)
     reference = current.detach().double().requires_grad_(True)
     target = offset + 3 * th.randn(*target_shape)
     loss = quantile_huber_loss(current, target)

@@ -32,30 +32,30 @@ def _sums_over_target_runs(current: th.Tensor, target: th.Tensor) -> tuple[th.Te
     every online quantile ``j``, ``u_jk = target_k - current_j``, in float64, from the sorted targets.
 
     The four runs of sorted targets, by ``u``: ``u < -1`` (huber ``-u - 1/2``, clip -1, weight
-    ``1 - tau``), ``-1 <= u < 0`` (``u^2 / 2``, ``u``, ``1 - tau``), ``0 <= u <= 1`` (``u^2 / 2``,
-    ``u``, ``tau``), ``u > 1`` (``u - 1/2``, 1, ``tau``); both pieces agree at every boundary, so
+    ``1 - tau``), ``-1 <= u < 0`` (``u^2 / 2``, ``u``, ``1 - tau``), ``0 <= u < 1`` (``u^2 / 2``,
+    ``u``, ``tau``), ``u >= 1`` (``u - 1/2``, 1, ``tau``); both pieces agree at every boundary, so
     where a target equal to a boundary goes does not matter.
     """
     lead = th.broadcast_shapes(current.shape[:-1], target.shape[:-1])
     n_quantiles, n_targets = current.shape[-1], target.shape[-1]
-    q = current.detach().double().expand(*lead, n_quantiles)
+    q = current.detach().double().expand(*lead, n_quantiles).contiguous()  # the critics' output is a transposed view
     t = th.sort(target.double(), dim=-1).values.expand(*lead, n_targets).contiguous()
-    zero = t.new_zeros(*lead, 1)
-    sum_t = th.cat([zero, t.cumsum(-1)], dim=-1)  # sum_t[..., i] = sum of the i smallest targets
-    sum_t2 = th.cat([zero, t.square().cumsum(-1)], dim=-1)
-    # Run boundaries: the number of targets below q - 1, below q, and at most q + 1
-    bounds = th.searchsorted(t, th.cat([q - 1.0, q], dim=-1)).split(n_quantiles, dim=-1)
-    bounds = (*bounds, th.searchsorted(t, q + 1.0, right=True))
-    below_1, below_0, upto_1 = (b.to(t.dtype) for b in bounds)
-    at = [(th.gather(sum_t, -1, b), th.gather(sum_t2, -1, b)) for b in bounds]
-    (s_a, s2_a), (s_b, s2_b), (s_c, s2_c) = at
-    s_all = sum_t[..., -1:]
+    # prefix[..., 0, i] and prefix[..., 1, i]: the sums of the i smallest targets and of their squares
+    prefix = th.stack([t, t.square()], dim=-2).cumsum(-1)
+    prefix = th.cat([prefix.new_zeros(*lead, 2, 1), prefix], dim=-1)
+    # Run boundaries: the number of targets below q - 1, below q and below q + 1
+    bounds = th.searchsorted(t, th.cat([q - 1.0, q, q + 1.0], dim=-1))
+    at = th.gather(prefix, -1, bounds.unsqueeze(-2).expand(*lead, 2, 3 * n_quantiles))
+    s_a, s_b, s_c = at[..., 0, :].split(n_quantiles, dim=-1)
+    s2_a, s2_b, s2_c = at[..., 1, :].split(n_quantiles, dim=-1)
+    below_1, below_0, below_p1 = bounds.to(t.dtype).split(n_quantiles, dim=-1)
+    s_all = prefix[..., 0, -1:]
 
     # Sums of u and u^2 / 2 over a run [i, i') of n targets: S - n q and (S2 - 2 q S + n q^2) / 2
     def half_square(s2: th.Tensor, s1: th.Tensor, n: th.Tensor) -> th.Tensor:
         return 0.5 * (s2 - 2.0 * q * s1 + n * q.square())
 
-    n_mid_neg, n_mid_pos, n_above = below_0 - below_1, upto_1 - below_0, n_targets - upto_1
+    n_mid_neg, n_mid_pos, n_above = below_0 - below_1, below_p1 - below_0, n_targets - below_p1
     huber_neg = below_1 * (q - 0.5) - s_a + half_square(s2_b - s2_a, s_b - s_a, n_mid_neg)
     huber_pos = half_square(s2_c - s2_b, s_c - s_b, n_mid_pos) + (s_all - s_c) - n_above * (q + 0.5)
     clip_neg = -below_1 + (s_b - s_a) - n_mid_neg * q
