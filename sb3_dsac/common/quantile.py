@@ -10,7 +10,7 @@ and Ma et al.). It is not reused as it is: autograd through it keeps a dozen
 slower than the Gaussian one here. :func:`quantile_huber_loss` computes the value and its
 closed-form gradient without any ``(N, N')`` pairwise tensor: with the targets sorted, the pairs
 of each online quantile ``q_j`` fall into four runs of targets (``u < -1``, ``-1 <= u < 0``,
-``0 <= u <= 1``, ``u > 1``) found by ``searchsorted``, and the loss's sums over each run are
+``0 <= u < 1``, ``u >= 1``) found by one ``searchsorted``, and the loss's sums over each run are
 closed forms in the run's count and its prefix sums of ``t`` and ``t^2`` (float64). The tests
 check value and gradient against sb3-contrib's function and the pairwise formula.
 """
