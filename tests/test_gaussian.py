@@ -140,6 +140,27 @@ def test_batched_mlp_equals_separate_mlps_on_the_concatenated_input():
         net(obs)
 
 
+def test_batched_mlp_gradients_equal_those_of_the_concatenated_input():
+    """Weights and both inputs (the first layer takes its row blocks by split, adds the second in place)."""
+    from sb3_dsac.common.torch_layers import BatchedMLP
+
+    th.manual_seed(1)
+    net = BatchedMLP(2, 7, 3, [16, 8], th.nn.GELU)
+    obs, act = th.randn(5, 4, requires_grad=True), th.randn(5, 3, requires_grad=True)
+    net(obs, act).square().sum().backward()
+    weights = [m.weight.detach().clone().requires_grad_(True) for m in net.layers if hasattr(m, "weight")]
+    biases = [m.bias.detach().clone().requires_grad_(True) for m in net.layers if hasattr(m, "weight")]
+    obs_ref, act_ref = obs.detach().clone().requires_grad_(True), act.detach().clone().requires_grad_(True)
+    h = th.cat([obs_ref, act_ref], dim=1).expand(2, 5, 7)
+    for k, (weight, bias) in enumerate(zip(weights, biases, strict=True)):
+        h = th.nn.functional.gelu(h @ weight + bias) if k < len(weights) - 1 else h @ weight + bias
+    h.square().sum().backward()
+    layers = [m for m in net.layers if hasattr(m, "weight")]
+    for layer, weight, bias in zip(layers, weights, biases, strict=True):
+        assert th.allclose(layer.weight.grad, weight.grad, atol=1e-5) and th.allclose(layer.bias.grad, bias.grad, atol=1e-5)
+    assert th.allclose(obs.grad, obs_ref.grad, atol=1e-5) and th.allclose(act.grad, act_ref.grad, atol=1e-5)
+
+
 @pytest.mark.parametrize(
     ("mean", "std", "target_mean", "target_clipped", "std_bar", "loss", "dmu", "dsigma"),
     [

@@ -54,9 +54,11 @@ class BatchedLinear(nn.Module):
             raise ValueError(f"inputs have {sum(sizes)} features in all, the layer expects {self.in_features}")
         # split, not slicing: the weight's gradient is then one cat of the blocks' gradients, where
         # each slice's backward would fill a zero tensor of the whole weight and add them up
-        out = self.bias
-        for x, rows in zip(inputs, self.weight.split(sizes, dim=1), strict=True):
-            out = th.baddbmm(out, x.unsqueeze(0).expand(self.n_members, *x.shape), rows)
+        (first, *rest), blocks = inputs, self.weight.split(sizes, dim=1)
+        out = th.baddbmm(self.bias, first.unsqueeze(0).expand(self.n_members, *first.shape), blocks[0])
+        for x, rows in zip(rest, blocks[1:], strict=True):
+            # In place: baddbmm's backward needs its factors, not the sum it adds to
+            out.baddbmm_(x.unsqueeze(0).expand(self.n_members, *x.shape), rows)
         return out
 
     def extra_repr(self) -> str:
