@@ -1,5 +1,7 @@
 """DSAC as an SB3 algorithm: the update, its state, saving, vectorised envs, learning."""
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -332,3 +334,23 @@ def test_tau_b_follows_tau_unless_given(silent_logger, tau, tau_b, follows_last_
     model.train(gradient_steps=1, batch_size=32)
     last_batch_std = model.logger.name_to_value["train/return_std"]
     assert (model.return_std_bar.mean().item() == pytest.approx(last_batch_std, rel=1e-5)) is follows_last_batch
+
+
+def test_the_dual_step_equals_sb3_sacs_backpropagated_one():
+    """The dual step is SB3 SAC's: the same loss and the same Adam steps as its ent_coef_loss."""
+    from sb3_dsac.common.entropy import EntropyCoefficient
+
+    ours = EntropyCoefficient("auto_0.5", target_entropy=-3.0, learning_rate=0.01)
+    log_alpha = th.full((1,), math.log(0.5), requires_grad=True)
+    optimizer = th.optim.Adam([log_alpha], lr=0.01)
+    th.manual_seed(0)
+    for _ in range(20):
+        log_prob = th.randn(64, 1) * 2 - 1.0
+        loss = ours.update(log_prob)
+        expected = -(log_alpha * (log_prob + -3.0).detach()).mean()  # SB3 SAC's ent_coef_loss
+        optimizer.zero_grad()
+        expected.backward()
+        optimizer.step()
+        assert loss.item() == pytest.approx(expected.item(), rel=1e-6)
+        assert ours.log_ent_coef.item() == pytest.approx(log_alpha.item(), rel=1e-6)
+    assert ours.log_ent_coef.requires_grad and ours.log_ent_coef.grad is not None
