@@ -42,14 +42,19 @@ class DSACActor(Actor):
         mean_actions, log_std, _ = self.get_action_dist_params(obs)
         if deterministic:
             return th.tanh(mean_actions)
-        return th.tanh(mean_actions + log_std.exp() * th.randn_like(mean_actions))
+        return self._sample(mean_actions, log_std)[0]
+
+    @staticmethod
+    def _sample(mean_actions: th.Tensor, log_std: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """The squashed draw ``tanh(mu + sigma * noise)``, ``noise ~ N(0, 1)``, and the noise."""
+        noise = th.randn_like(mean_actions)
+        return th.tanh(mean_actions + log_std.exp() * noise), noise
 
     def action_log_prob(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
         if self.use_sde:
             return super().action_log_prob(obs)
         mean_actions, log_std, _ = self.get_action_dist_params(obs)
-        noise = th.randn_like(mean_actions)
-        actions = th.tanh(mean_actions + log_std.exp() * noise)
+        actions, noise = self._sample(mean_actions, log_std)
         log_prob = (
             -0.5 * noise.square() - log_std - 0.5 * math.log(2 * math.pi) - th.log(1 - actions.square() + self.SQUASH_EPS)
         )
