@@ -1,6 +1,12 @@
+import os
+
 import pytest
 import torch as th
 from stable_baselines3.common.logger import configure
+
+# The quantile loss stays eager in the suite (torch.compile costs about 20 s per new shape on a cold
+# cache); tests/test_quantile.py checks the compiled loss, the default outside the tests, on its own.
+os.environ.setdefault("SB3_DSAC_COMPILE", "0")
 
 
 def pytest_configure(config: pytest.Config) -> None:

@@ -10,6 +10,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 from sb3_dsac import DSAC
+from sb3_dsac.common import quantile
 from sb3_dsac.common.distribution import SoftTDTarget
 from sb3_dsac.common.gaussian import GaussianReturns
 from sb3_dsac.common.quantile import QuantileReturns, quantile_huber_loss, quantile_td_targets
@@ -99,6 +100,47 @@ def test_quantile_huber_loss_at_ties_and_run_boundaries():
     expected.backward()
     assert loss.item() == pytest.approx(expected.item(), rel=1e-7)
     assert th.allclose(current.grad.double(), reference.grad, atol=1e-8)
+
+
+@pytest.fixture
+def compiled_loss(monkeypatch):
+    """The quantile module as outside the tests: its loss compiled at the first call (fresh, in this test)."""
+    monkeypatch.setenv(quantile.COMPILE_ENV, "1")
+    monkeypatch.setattr(quantile, "_fused_sums", None)
+    th._dynamo.reset()
+    yield quantile
+    th._dynamo.reset()
+
+
+@pytest.mark.parametrize("current_shape, target_shape", [((256, 2, 25), (256, 1, 25)), ((64, 2, 25), (64, 1, 46))])
+def test_the_compiled_quantile_loss_equals_the_eager_one(compiled_loss, current_shape, target_shape):
+    th.manual_seed(2)
+    current = 100 + 3 * th.randn(*current_shape)
+    target = 100 + 3 * th.randn(*target_shape)
+    fused = compiled_loss._sums(current, target)
+    assert compiled_loss._fused_sums is not False, "torch.compile failed here: the default path is the eager one"
+    for value, expected in zip(fused, compiled_loss._eager_sums(current, target), strict=True):
+        assert th.allclose(value, expected, rtol=1e-5, atol=1e-5)
+    reference = current.double().requires_grad_(True)
+    current.requires_grad_(True)
+    loss, expected = quantile_huber_loss(current, target), pairwise_quantile_huber_loss(reference, target)
+    loss.backward()
+    expected.backward()
+    assert loss.item() == pytest.approx(expected.item(), rel=1e-6)
+    assert th.allclose(current.grad.double(), reference.grad, rtol=1e-5, atol=1e-9)
+
+
+def test_a_failed_compilation_warns_and_leaves_the_loss_eager(compiled_loss, monkeypatch, tmp_path):
+    """No C++ compiler (an empty inductor cache, so that nothing compiled before is reused)."""
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(th._inductor.config.cpp, "cxx", (None, str(tmp_path / "no-such-compiler")))
+    monkeypatch.setattr(th._inductor.config, "fx_graph_cache", False)
+    current, target = th.randn(8, 2, 5), th.randn(8, 1, 6)
+    with pytest.warns(UserWarning, match="torch.compile of the quantile loss failed"):
+        value = compiled_loss._sums(current, target)
+    assert compiled_loss._fused_sums is False
+    for got, expected in zip(value, compiled_loss._eager_sums(current, target), strict=True):
+        assert th.equal(got, expected)
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])

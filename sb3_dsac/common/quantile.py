@@ -8,14 +8,15 @@ The quantile Huber loss (kappa = 1, midpoints ``tau_hat_j = (2j + 1) / 2N``, asy
 and Ma et al.). It is not reused as it is: autograd through it keeps a dozen
 ``(batch, critics, N, N')`` tensors for the backward pass, which made the quantile update 1.6x
 slower than the Gaussian one here. :func:`quantile_huber_loss` computes the value and its
-closed-form gradient without any ``(N, N')`` pairwise tensor: with the targets sorted, the pairs
-of each online quantile ``q_j`` fall into four runs of targets (``u < -1``, ``-1 <= u < 0``,
-``0 <= u < 1``, ``u >= 1``) found by one ``searchsorted``, and the loss's sums over each run are
-closed forms in the run's count and its prefix sums of ``t`` and ``t^2`` (float64). The tests
-check value and gradient against sb3-contrib's function and the pairwise formula.
+gradient together in one pass over the pairs (:func:`_pairwise_sums`, the gradient is the
+weighted clipped error), and ``torch.compile`` fuses that pass into one C++ loop that never
+stores the pairs tensor (:func:`_sums`; eager where compilation is off or fails). The tests
+check value and gradient against sb3-contrib's function and a float64 pairwise reference.
 """
 
-from typing import ClassVar
+import os
+import warnings
+from typing import Any, ClassVar
 
 import torch as th
 
@@ -26,44 +27,65 @@ from sb3_dsac.common.risk import RiskMeasure
 __all__ = ["QuantileReturns", "quantile_huber_loss", "quantile_td_targets"]
 
 
-def _sums_over_target_runs(current: th.Tensor, target: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+def _pairwise_sums(current: th.Tensor, target: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
     """
     ``sum_k |tau_j - 1{u_jk < 0}| huber(u_jk)`` and ``sum_k |tau_j - 1{u_jk < 0}| clip(u_jk, -1, 1)`` for
-    every online quantile ``j``, ``u_jk = target_k - current_j``, in float64, from the sorted targets.
+    every online quantile ``j``, ``u_jk = target_k - current_j``, from the ``(..., N, N')`` pairs.
 
-    The four runs of sorted targets, by ``u``: ``u < -1`` (huber ``-u - 1/2``, clip -1, weight
-    ``1 - tau``), ``-1 <= u < 0`` (``u^2 / 2``, ``u``, ``1 - tau``), ``0 <= u < 1`` (``u^2 / 2``,
-    ``u``, ``tau``), ``u >= 1`` (``u - 1/2``, 1, ``tau``); both pieces agree at every boundary, so
-    where a target equal to a boundary goes does not matter.
+    With ``pos = clip(u, 0, 1)`` and ``neg = clip(u, -1, 0)`` (so ``clip(u, -1, 1) = pos + neg``), the
+    Huber value is ``pos (u - pos / 2) + neg (u - neg / 2)`` and the weight is ``tau`` on the ``pos``
+    part, ``1 - tau`` on the ``neg`` part; so no comparison, ``where`` or mask is needed.
     """
+    n_quantiles = current.shape[-1]
+    u = target.unsqueeze(-2) - current.unsqueeze(-1)
+    pos, neg = u.clamp(0.0, 1.0), u.clamp(-1.0, 0.0)
+    huber_pos, huber_neg = (pos * (u - 0.5 * pos)).sum(-1), (neg * (u - 0.5 * neg)).sum(-1)
+    taus = (th.arange(n_quantiles, device=current.device, dtype=current.dtype) + 0.5) / n_quantiles
+    return taus * huber_pos + (1.0 - taus) * huber_neg, taus * pos.sum(-1) + (1.0 - taus) * neg.sum(-1)
+
+
+#: Pairs per piece of the eager computation: a piece's ``(rows, N, N')`` tensors stay in the CPU's cache
+EAGER_PIECE_PAIRS = 1 << 15
+#: Set ``SB3_DSAC_COMPILE=0`` to keep the quantile loss eager (no ``torch.compile``)
+COMPILE_ENV = "SB3_DSAC_COMPILE"
+_fused_sums: Any = None
+
+
+def _eager_sums(current: th.Tensor, target: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """:func:`_pairwise_sums` over pieces of the leading dimension (about 1.5x faster here than all at once)."""
     lead = th.broadcast_shapes(current.shape[:-1], target.shape[:-1])
-    n_quantiles, n_targets = current.shape[-1], target.shape[-1]
-    q = current.detach().double().expand(*lead, n_quantiles).contiguous()  # the critics' output is a transposed view
-    t = th.sort(target.double(), dim=-1).values.expand(*lead, n_targets).contiguous()
-    # prefix[..., 0, i] and prefix[..., 1, i]: the sums of the i smallest targets and of their squares
-    prefix = th.stack([t, t.square()], dim=-2).cumsum(-1)
-    prefix = th.cat([prefix.new_zeros(*lead, 2, 1), prefix], dim=-1)
-    # Run boundaries: the number of targets below q - 1, below q and below q + 1
-    bounds = th.searchsorted(t, th.cat([q - 1.0, q, q + 1.0], dim=-1))
-    at = th.gather(prefix, -1, bounds.unsqueeze(-2).expand(*lead, 2, 3 * n_quantiles))
-    s_a, s_b, s_c = at[..., 0, :].split(n_quantiles, dim=-1)
-    s2_a, s2_b, s2_c = at[..., 1, :].split(n_quantiles, dim=-1)
-    below_1, below_0, below_p1 = bounds.to(t.dtype).split(n_quantiles, dim=-1)
-    s_all = prefix[..., 0, -1:]
+    current, target = current.expand(*lead, current.shape[-1]), target.expand(*lead, target.shape[-1])
+    if len(lead) == 0:
+        return _pairwise_sums(current, target)
+    rows = max(1, EAGER_PIECE_PAIRS * lead[0] // (current.numel() * target.shape[-1]))
+    pieces = [_pairwise_sums(c, t) for c, t in zip(current.split(rows), target.split(rows), strict=True)]
+    return th.cat([huber for huber, _ in pieces]), th.cat([clip for _, clip in pieces])
 
-    # Sums of u and u^2 / 2 over a run [i, i') of n targets: S - n q and (S2 - 2 q S + n q^2) / 2
-    def half_square(s2: th.Tensor, s1: th.Tensor, n: th.Tensor) -> th.Tensor:
-        return 0.5 * (s2 - 2.0 * q * s1 + n * q.square())
 
-    n_mid_neg, n_mid_pos, n_above = below_0 - below_1, below_p1 - below_0, n_targets - below_p1
-    huber_neg = below_1 * (q - 0.5) - s_a + half_square(s2_b - s2_a, s_b - s_a, n_mid_neg)
-    huber_pos = half_square(s2_c - s2_b, s_c - s_b, n_mid_pos) + (s_all - s_c) - n_above * (q + 0.5)
-    clip_neg = -below_1 + (s_b - s_a) - n_mid_neg * q
-    clip_pos = (s_c - s_b) - n_mid_pos * q + n_above
-    taus = (th.arange(n_quantiles, device=q.device, dtype=q.dtype) + 0.5) / n_quantiles
-    weighted_huber = (1.0 - taus) * huber_neg + taus * huber_pos
-    weighted_clip = (1.0 - taus) * clip_neg + taus * clip_pos
-    return weighted_huber, weighted_clip
+def _sums(current: th.Tensor, target: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """
+    :func:`_pairwise_sums`, fused into one loop by ``torch.compile`` (one C++ kernel: about 8x faster
+    on a CPU than the eager ops, which each read and write the whole pairs tensor), else eager.
+
+    The compilation happens at the first call (about 20 s on one core; torch caches it on disk) and
+    needs a C++ compiler; where it fails, a warning says why and the loss stays eager from then on.
+    ``SB3_DSAC_COMPILE=0`` keeps it eager.
+    """
+    global _fused_sums
+    if _fused_sums is None:
+        enabled = os.environ.get(COMPILE_ENV, "1") != "0" and hasattr(th, "compile")
+        _fused_sums = th.compile(_pairwise_sums) if enabled else False
+    if _fused_sums is not False:
+        try:
+            return _fused_sums(current, target)
+        except Exception as error:  # no compiler, an unsupported platform: any failure of compilation
+            warnings.warn(
+                f"sb3_dsac: torch.compile of the quantile loss failed ({type(error).__name__}: {error}); "
+                f"using the eager loss (set {COMPILE_ENV}=0 to skip the attempt)",
+                stacklevel=2,
+            )
+            _fused_sums = False
+    return _eager_sums(current, target)
 
 
 class _QuantileHuberLoss(th.autograd.Function):
@@ -71,14 +93,14 @@ class _QuantileHuberLoss(th.autograd.Function):
 
     @staticmethod
     def forward(ctx, current: th.Tensor, target: th.Tensor) -> th.Tensor:  # type: ignore[override]
-        weighted_huber, weighted_clip = _sums_over_target_runs(current, target)
+        weighted_huber, weighted_clip = _sums(current.detach(), target)
         # Summed over the online quantiles, averaged over the targets and the leading dimensions
         scale = 1.0 / (weighted_huber[..., 0].numel() * target.shape[-1])
-        grad = (weighted_clip * -scale).to(current.dtype)  # d u / d current = -1
+        grad = weighted_clip * -scale  # d u / d current = -1
         if grad.shape != current.shape:  # targets with more leading dimensions than current
             grad = grad.sum_to_size(current.shape)
         ctx.save_for_backward(grad)
-        return (weighted_huber.sum() * scale).to(current.dtype)
+        return weighted_huber.sum() * scale
 
     @staticmethod
     def backward(ctx, grad_output: th.Tensor) -> tuple[th.Tensor, None]:  # type: ignore[override]
