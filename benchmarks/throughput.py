@@ -4,8 +4,10 @@ Training throughput (env steps per second) of DSAC next to SB3 SAC and sb3-contr
 Every algorithm trains with batch 256 and one gradient step per env step. Each model first
 collects ``--learning-starts`` steps and makes a few updates (warm-up, not timed); then the
 timed chunks of ``--chunk`` steps run interleaved, A B C A B C ..., so a noisy neighbour on the
-machine hurts every algorithm alike. The table reports the median steps/s over the rounds and
-the ratio to SB3 SAC. One thread (``torch.set_num_threads(1)``), as the README explains.
+machine hurts every algorithm alike. The table reports the median steps/s over the rounds and,
+for each pair, the median over the rounds of the ratio within a round (paired: neighbouring chunks
+share the machine's noise, which here drifts by 2x within minutes; many short rounds, e.g.
+``--chunk 50 --rounds 20``, pair best). One thread (``torch.set_num_threads(1)``), as the README explains.
 
     python benchmarks/throughput.py --envs Humanoid-v4 Swimmer-v5 --nets sb3 paper --algos dsac dsac-quantile sac tqc
 
@@ -103,8 +105,8 @@ def pin_to_cpu(cpu: int) -> None:
         os.sched_setaffinity(int(thread), {cpu})
 
 
-def run(env_id: str, net: str, algos: list[str], args: argparse.Namespace) -> tuple[dict[str, float], dict[str, float]]:
-    """Median steps/s and median CPU/wall of each algorithm over the interleaved rounds."""
+def run(env_id: str, net: str, algos: list[str], args: argparse.Namespace) -> tuple[dict[str, list[float]], dict[str, float]]:
+    """Each algorithm's steps/s in every interleaved round, and its median CPU/wall over the rounds."""
     models = {algo: make_model(algo, env_id, net, args.learning_starts, args.seed, args.policy_delay) for algo in algos}
     for model in models.values():  # warm-up: fill learning_starts, first updates
         model.learn(args.learning_starts + args.warmup)
@@ -115,8 +117,12 @@ def run(env_id: str, net: str, algos: list[str], args: argparse.Namespace) -> tu
             rate, cpu = timed_chunk(model, args.chunk)
             rates[algo].append(rate)
             cpu_use[algo].append(cpu)
-    median = statistics.median
-    return {algo: median(rates[algo]) for algo in algos}, {algo: median(cpu_use[algo]) for algo in algos}
+    return rates, {algo: statistics.median(cpu_use[algo]) for algo in algos}
+
+
+def paired_ratio(rates_a: list[float], rates_b: list[float]) -> float:
+    """The median over the rounds of ``a / b`` within a round (neighbouring chunks share the machine's noise)."""
+    return statistics.median(a / b for a, b in zip(rates_a, rates_b, strict=True))
 
 
 def main() -> None:
@@ -152,9 +158,9 @@ def main() -> None:
     notes = []
     for env_id in args.envs:
         for net in args.nets:
-            medians, cpu_use = run(env_id, net, args.algos, args)
-            cells = [env_id, net] + [f"{medians[a]:.1f}" for a in args.algos]
-            cells += [f"{medians[a] / medians[b]:.2f}x" for a, b in ratios]
+            rates, cpu_use = run(env_id, net, args.algos, args)
+            cells = [env_id, net] + [f"{statistics.median(rates[a]):.1f}" for a in args.algos]
+            cells += [f"{paired_ratio(rates[a], rates[b]):.2f}x" for a, b in ratios]
             print("| " + " | ".join(cells) + " |", flush=True)
             notes.append(f"{env_id} {net}: " + ", ".join(f"{a} {cpu_use[a]:.2f}" for a in args.algos))
     print("\nCPU time / wall time (median over the rounds; 1.00 = one core busy):")
