@@ -82,6 +82,11 @@ TQC = Row("tqc", note="sb3-contrib TQC, rl-zoo3 preset")
 #: Pendulum-v1's env, budget, seeds and evaluation cadence: shared by the protocols that show each other's rows
 PENDULUM: dict[str, Any] = dict(env="Pendulum-v1", n_timesteps=10_000, seeds=tuple(range(10)), eval_freq=1000, eval_episodes=5)
 
+#: The exponential variance-adaptive controller of the pendulum protocol (band [0.05, 0.5], alpha_min 1e-4)
+EXP_ADAPTIVE: dict[str, Any] = dict(
+    kind="exponential_adaptive", beta=1.0, initial_alpha=0.2, variance_source="critic_loss", variance_scale="relative"
+)
+
 PROTOCOLS: dict[str, Protocol] = {
     # Issue: "each factor switched alone", against the DSAC settings before the fix
     "ablation-pendulum": Protocol(
@@ -115,16 +120,24 @@ PROTOCOLS: dict[str, Protocol] = {
             "tqc": TQC,
             "dsac-exp-adaptive": Row(
                 "dsac",
-                dict(
-                    alpha_controller=dict(
-                        kind="exponential_adaptive",
-                        beta=1.0,
-                        initial_alpha=0.2,
-                        variance_source="critic_loss",
-                        variance_scale="relative",
-                    )
-                ),
+                dict(alpha_controller=EXP_ADAPTIVE),
                 "DSAC with the exponential variance-adaptive controller (the grid's exp-adaptive)",
+            ),
+        },
+    ),
+    # The pendulum row's controller drives alpha to 2e-4 and dips late (docs/results/exp_adaptive_pendulum.md)
+    "controller-pendulum": Protocol(
+        **PENDULUM,
+        budgets=(2000, 4000, 6000, 8000, 10_000),
+        compare_with=(("pendulum", "dsac"), ("pendulum", "dsac-exp-adaptive")),
+        rows={
+            "exp-adaptive-beta-0.1": Row(
+                "dsac", dict(alpha_controller={**EXP_ADAPTIVE, "beta": 0.1}), "exponential adaptive, gain beta 1 -> 0.1"
+            ),
+            "exp-adaptive-alpha-min-0.01": Row(
+                "dsac",
+                dict(alpha_controller={**EXP_ADAPTIVE, "alpha_min": 0.01}),
+                "exponential adaptive, alpha_min 1e-4 -> 0.01",
             ),
         },
     ),
