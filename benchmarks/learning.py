@@ -134,6 +134,11 @@ PROTOCOLS: dict[str, Protocol] = {
             "exp-adaptive-beta-0.1": Row(
                 "dsac", dict(alpha_controller={**EXP_ADAPTIVE, "beta": 0.1}), "exponential adaptive, gain beta 1 -> 0.1"
             ),
+            "exp-adaptive-beta-0.1-band-1": Row(
+                "dsac",
+                dict(alpha_controller={**EXP_ADAPTIVE, "beta": 0.1, "v_high": 1.0}),
+                "exponential adaptive, beta 0.1 and band [0.05, 1] (V of the settled critic is 0.5-0.9)",
+            ),
             "exp-adaptive-alpha-min-0.01": Row(
                 "dsac",
                 dict(alpha_controller={**EXP_ADAPTIVE, "alpha_min": 0.01}),
