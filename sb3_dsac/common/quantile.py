@@ -64,8 +64,8 @@ def _eager_sums(current: th.Tensor, target: th.Tensor) -> tuple[th.Tensor, th.Te
 
 def _sums(current: th.Tensor, target: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
     """
-    :func:`_pairwise_sums`, fused into one loop by ``torch.compile`` (one C++ kernel: about 8x faster
-    on a CPU than the eager ops, which each read and write the whole pairs tensor), else eager.
+    :func:`_pairwise_sums`, fused into one loop by ``torch.compile`` (one C++ kernel: about 6x faster
+    on a CPU than the eager pieces, whose ops each read and write the pairs tensor), else eager.
 
     The compilation happens at the first call (about 20 s on one core; torch caches it on disk) and
     needs a C++ compiler; where it fails, a warning says why and the loss stays eager from then on.
