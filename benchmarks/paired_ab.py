@@ -22,14 +22,13 @@ import tempfile
 import time
 import warnings
 from pathlib import Path
-from typing import Any
 
 import torch as th
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))  # the checkout's sb3_dsac, not an installed copy
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from throughput import N_QUANTILES, NETS, pin_to_cpu  # noqa: E402
+from throughput import NETS, make_model, pin_to_cpu  # noqa: E402
 
 #: The name the base commit's package is imported under
 BASE_PACKAGE = "sb3_dsac_base"
@@ -42,14 +41,6 @@ def extract_base(commit: str, folder: Path) -> None:
     (folder / "sb3_dsac").rename(folder / BASE_PACKAGE)
     for path in (folder / BASE_PACKAGE).rglob("*.py"):
         path.write_text(path.read_text().replace("sb3_dsac", BASE_PACKAGE))
-
-
-def make_model(package: Any, args: argparse.Namespace) -> Any:
-    quantile = dict(critic_type="quantile", n_quantiles=N_QUANTILES) if args.critic == "quantile" else {}
-    return package.DSAC(
-        "MlpPolicy", args.env, policy_kwargs=dict(NETS[args.net]), batch_size=256, learning_starts=args.learning_starts,
-        seed=0, verbose=0, **quantile,
-    )  # fmt: skip
 
 
 def main() -> None:
@@ -70,9 +61,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as folder:
         extract_base(args.base, Path(folder))
         sys.path.insert(0, folder)
+        # throughput.py's settings (batch 256, one gradient step per env step, seed 0), each version's DSAC
+        algo = "dsac-quantile" if args.critic == "quantile" else "dsac"
         base, new = (
-            make_model(importlib.import_module(BASE_PACKAGE), args),
-            make_model(importlib.import_module("sb3_dsac"), args),
+            make_model(algo, args.env, args.net, args.learning_starts, seed=0, dsac=importlib.import_module(package).DSAC)
+            for package in (BASE_PACKAGE, "sb3_dsac")
         )
         for model in (base, new):
             model.learn(args.learning_starts + 50)

@@ -65,14 +65,16 @@ def sbx_policy_kwargs(net: str) -> dict[str, Any]:
     return dict(net_arch=NETS[net]["net_arch"], activation_fn=activation[NETS[net]["activation_fn"]])
 
 
-def make_model(algo: str, env_id: str, net: str, learning_starts: int, seed: int, policy_delay: int = 1) -> Any:
-    """Build one model with the shared settings of the comparison."""
+def make_model(
+    algo: str, env_id: str, net: str, learning_starts: int, seed: int, policy_delay: int = 1, dsac: type = DSAC
+) -> Any:
+    """Build one model with the shared settings of the comparison (``dsac``: the class of the DSAC rows)."""
     common = dict(batch_size=256, learning_starts=learning_starts, train_freq=1, gradient_steps=1, seed=seed, verbose=0)
     policy_kwargs = dict(NETS[net])
     if algo.startswith("dsac"):  # "-medium": the update's matmuls at precision "medium" (bfloat16)
         precision = "medium" if algo.endswith("-medium") else None
         quantile = dict(critic_type="quantile", n_quantiles=N_QUANTILES) if "quantile" in algo else {}
-        return DSAC(
+        return dsac(
             "MlpPolicy", env_id, policy_kwargs=policy_kwargs, policy_delay=policy_delay, matmul_precision=precision,
             **quantile, **common,
         )  # fmt: skip
