@@ -73,7 +73,7 @@ def _sums(current: th.Tensor, target: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
     """
     global _fused_sums
     if _fused_sums is None:
-        enabled = os.environ.get(COMPILE_ENV, "1") != "0" and hasattr(th, "compile")
+        enabled = os.environ.get(COMPILE_ENV, "1") != "0"
         _fused_sums = th.compile(_pairwise_sums) if enabled else False
     if _fused_sums is not False:
         try:
