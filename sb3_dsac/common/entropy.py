@@ -43,8 +43,10 @@ class EntropyCoefficient:
             raise ValueError(f"ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>', got {ent_coef!r}")
         self.ent_coef = ent_coef
         self.target_entropy = float(target_entropy)
-        self.log_ent_coef = th.full((1,), math.log(init_value), device=device, requires_grad=isinstance(ent_coef, str))
-        self.optimizer = th.optim.Adam([self.log_ent_coef], lr=learning_rate) if isinstance(ent_coef, str) else None
+        learned = isinstance(ent_coef, str)
+        self.log_ent_coef = th.full((1,), math.log(init_value), device=device, requires_grad=learned)
+        # fused: one kernel per step, a third of the foreach loop's cost on a single scalar
+        self.optimizer = th.optim.Adam([self.log_ent_coef], lr=learning_rate, fused=True) if learned else None
         #: True while an outside driver holds alpha; a CPU tensor so that it is saved with the model
         self.frozen_flag = th.zeros((), dtype=th.bool)
 
@@ -89,8 +91,10 @@ class EntropyCoefficient:
         if not self.learns:
             return th.zeros((), device=self.log_ent_coef.device)
         assert self.optimizer is not None
-        loss = -(self.log_ent_coef * (log_prob.detach() + self.target_entropy)).mean()
-        self.optimizer.zero_grad()
-        loss.backward()
+        # loss = -mean(log_alpha (log pi + H)) is linear in log_alpha: its gradient is written out
+        # rather than built by autograd (a graph, a backward pass) for one scalar per update
+        excess = log_prob.detach().mean() + self.target_entropy
+        self.log_ent_coef.grad = -excess.reshape(1)
+        loss = -(self.log_ent_coef.detach() * excess).reshape(())
         self.optimizer.step()
-        return loss.detach()
+        return loss
