@@ -144,6 +144,12 @@ PROTOCOLS: dict[str, Protocol] = {
                 dict(alpha_controller={**EXP_ADAPTIVE, "alpha_min": 0.01}),
                 "exponential adaptive, alpha_min 1e-4 -> 0.01",
             ),
+            # The first epoch's V_0 varies 35x over seeds (19-650) and the settled V is 4-36 of it
+            "exp-adaptive-peak": Row(
+                "dsac",
+                dict(alpha_controller={**EXP_ADAPTIVE, "variance_scale": "peak"}),
+                "exponential adaptive, V over its peak so far instead of over the first epoch's",
+            ),
         },
     ),
     # Reduced precision (matmul_precision="medium") against float32: the same runs as pendulum's DSAC row

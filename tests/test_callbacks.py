@@ -266,6 +266,21 @@ def test_the_relative_scale_divides_v_by_its_value_at_the_first_epoch_after_lear
     assert logged["adapt/variance"] == pytest.approx(logged["adapt/variance_raw"] / reference, rel=1e-6)
 
 
+def test_the_peak_scale_divides_v_by_its_largest_value_so_far():
+    model = DSAC("MlpPolicy", "Pendulum-v1", **SMALL)
+    controller = LinearAdaptiveAlpha(beta=0.1, variance_source="reward", window=100, epoch_length=100, initial_alpha=0.2,
+                                     variance_scale="peak")  # fmt: skip
+    model.learn(350, callback=controller)  # epochs at 150, 250, 350: none spent measuring
+    rewards = model.replay_buffer.rewards[:350, 0].astype(np.float64)
+    raws = [population_variance(rewards[end - 100 : end]) for end in (150, 250, 350)]
+    assert controller.state["epoch"] == 3
+    assert controller.state["reference"] == pytest.approx(max(raws), rel=1e-6)
+    assert controller.state["variance"] == pytest.approx(raws[-1] / max(raws), rel=1e-6)
+    assert model.logger.name_to_value["adapt/variance_reference"] == pytest.approx(max(raws), rel=1e-6)
+    # V <= 1 at every epoch; the first epoch is its own peak, so it reads 1 and lowers alpha (above the band)
+    assert 0.0 < controller.state["variance"] <= 1.0
+
+
 def test_the_mean_square_scale_divides_the_reward_variance_by_the_window_mean_square():
     model = DSAC("MlpPolicy", "Pendulum-v1", **SMALL)
     controller = LinearAdaptiveAlpha(beta=0.1, variance_source="reward", window=100, epoch_length=100, initial_alpha=0.2,
@@ -345,7 +360,7 @@ BAD_PARAMETERS = [
     (
         LinearAdaptiveAlpha,
         dict(variance_scale="log"),
-        r"variance_scale must be one of \('relative', 'mean_square', 'absolute'\)",
+        r"variance_scale must be one of \('relative', 'peak', 'mean_square', 'absolute'\)",
     ),
     (LinearAdaptiveAlpha, dict(adjust_during_warmup=1), "adjust_during_warmup must be True or False"),
     (LinearAdaptiveAlpha, dict(clamp_warning_epochs=0), "clamp_warning_epochs must be an integer >= 1"),

@@ -31,7 +31,7 @@ from sb3_dsac.common.checks import check_non_negative, check_positive, is_finite
 #: The signals whose variance a controller can follow.
 VARIANCE_SOURCES = ("return", "reward", "critic_loss")
 #: How ``V`` is scaled before it is compared with the band.
-VARIANCE_SCALES = ("relative", "mean_square", "absolute")
+VARIANCE_SCALES = ("relative", "peak", "mean_square", "absolute")
 
 
 def population_variance(values: Iterable[float]) -> float:
@@ -81,7 +81,9 @@ class AlphaController(BaseCallback, ABC):
         variance; needs a distributional critic), ``"reward"`` (per-step rewards, times the model's
         ``reward_scale``) or ``"critic_loss"`` (the critic loss of each update)
     :param variance_scale: How ``V`` is made comparable with the band: ``"relative"``: divided by its
-        own value at the first epoch after learning starts (that epoch only measures it);
+        own value at the first epoch after learning starts (that epoch only measures it); ``"peak"``:
+        divided by its largest value so far, this epoch's included (so ``V <= 1``: the band reads
+        "the signal's variance has fallen to 5-50 % of its peak"; no epoch is spent measuring);
         ``"mean_square"``: divided by the signal's second moment over the same window, so that it lies
         in [0, 1] (``Var X / mean(X^2)``; for ``"return"``, ``mean(sigma^2) / (mean(sigma^2) + mean(mu)^2)``,
         the predicted return variance over the predicted second moment); ``"absolute"``: ``V`` in the
@@ -199,7 +201,8 @@ class AlphaController(BaseCallback, ABC):
             #: alpha when the controller started (eq. 18's alpha_0)
             "alpha0": None,
             "variance": float("nan"),
-            #: V of the reference epoch (variance_scale="relative"); None until measured
+            #: The divisor of V: the reference epoch's (variance_scale="relative") or the largest so far
+            #: ("peak"); None until measured
             "reference": None,
             "signal": deque(maxlen=self.window),
             #: The critic's mean return of the same updates ("return" with variance_scale="mean_square")
@@ -264,7 +267,7 @@ class AlphaController(BaseCallback, ABC):
         """``V`` (``raw``, in the signal's units) on the scale of ``variance_scale`` (``"relative"``'s reference set)."""
         if not self.uses_variance or self.variance_scale == "absolute":
             return raw
-        if self.variance_scale == "relative":
+        if self.variance_scale in ("relative", "peak"):
             return raw / self.state["reference"]
         second_moment = window_second_moment(self.variance_source, self.state["signal"], self.state["return_mean"])
         return raw / max(second_moment, 1e-12)
@@ -295,6 +298,9 @@ class AlphaController(BaseCallback, ABC):
             self.state["reference"] = max(raw, 1e-12)
             self.logger.record("adapt/variance_reference", self.state["reference"])
             return
+        if self.uses_variance and self.variance_scale == "peak":
+            self.state["reference"] = max(raw, self.state["reference"] or 1e-12)
+            self.logger.record("adapt/variance_reference", self.state["reference"])
         variance = self.scaled(raw)
         epoch = self.state["epoch"] + 1
         alpha = self.step(self.state["alpha"], variance, epoch)
