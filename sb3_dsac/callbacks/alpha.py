@@ -264,7 +264,7 @@ class AlphaController(BaseCallback, ABC):
             self.state["return_mean"].extend(self.target.update_signal("return_mean", n_new))
 
     def scaled(self, raw: float) -> float:
-        """``V`` (``raw``, in the signal's units) on the scale of ``variance_scale`` (``"relative"``'s reference set)."""
+        """``V`` (``raw``, in the signal's units) on the scale of ``variance_scale`` (relative, peak: reference set)."""
         if not self.uses_variance or self.variance_scale == "absolute":
             return raw
         if self.variance_scale in ("relative", "peak"):
