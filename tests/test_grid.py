@@ -125,3 +125,20 @@ def test_plot_controllers_keeps_each_variants_epochs_and_draws_from_them(tmp_pat
     plot_controllers.main([*args, "--output", str(tmp_path / "second.png")])  # only draws: nothing trains again
     assert [path.stat().st_mtime for path in sorted(tmp_path.rglob("Pendulum-v1.zip"))] == mtimes
     assert (tmp_path / "first.png").stat().st_size > 10_000 and (tmp_path / "second.png").is_file()
+
+
+def test_plot_controllers_variance_scale_replaces_only_the_adaptive_scale_and_keeps_its_own_file(tmp_path):
+    from zoo_scripts import plot_controllers
+    from zoo_scripts.grid import VARIANTS
+
+    adaptive = plot_controllers.variant_params("exp-adaptive", "peak")["alpha_controller"]
+    assert adaptive == {**VARIANTS["exp-adaptive"]["params"]["alpha_controller"], "variance_scale": "peak"}
+    assert VARIANTS["exp-adaptive"]["params"]["alpha_controller"]["variance_scale"] == "relative"  # grid untouched
+    assert plot_controllers.variant_params("exp-decay", "peak") == VARIANTS["exp-decay"]["params"]  # reads no V
+
+    args = ["--env", "Pendulum-v1", "--timesteps", "2200", "--variants", "exp-adaptive", "--folder", str(tmp_path)]
+    plot_controllers.main([*args, "--variance-scale", "peak", "--output", str(tmp_path / "peak.png")])
+    state = json.loads((tmp_path / "exp-adaptive" / "epochs_Pendulum-v1_seed0_2200_peak.json").read_text())["state"]
+    # The peak scale measures no reference epoch: the epochs at 1 101 and 2 101 both adapt alpha
+    assert state["config"]["variance_scale"] == "peak" and state["epoch"] == 2
+    assert not (tmp_path / "exp-adaptive" / "epochs_Pendulum-v1_seed0_2200.json").exists()

@@ -10,7 +10,11 @@ variant: alpha (left axis) and the controller's ``V`` with the band ``[V_low, V_
 log scale); the baseline row shows its learned alpha. Each row's title gives the share of epochs
 in the band and the longest run of epochs at a clamp. Each variant's epochs are kept in
 ``<folder>/<variant>/epochs_<env>_seed<seed>_<timesteps>.json``: variants can train in parallel
-calls (one ``--variants`` each) and a last call with all of them only draws.
+calls (one ``--variants`` each) and a last call with all of them only draws. ``--variance-scale``
+replaces the adaptive variants' scale of ``V`` (the grid's ``ADAPTIVE_SIGNAL``) and names its files
+``..._<timesteps>_<scale>.json``:
+
+    python -m zoo_scripts.plot_controllers --env Humanoid-v4 --variants exp-adaptive --variance-scale peak
 """
 
 import argparse
@@ -28,6 +32,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_dsac.callbacks import alpha as alpha_module
+from sb3_dsac.callbacks.alpha import VARIANCE_SCALES
 from zoo_scripts.grid import PAPER_VARIANTS, VARIANTS
 
 
@@ -55,13 +60,24 @@ class EpochRecorder(BaseCallback):
             self.rows.append((self.num_timesteps, state["alpha"], state["variance"], state["epochs_at_clamp"] > 0))
 
 
-def train(env_id: str, variant: str, timesteps: int, seed: int, folder: str, every: int) -> tuple[Any, EpochRecorder]:
+def variant_params(variant: str, variance_scale: str | None) -> dict[str, Any]:
+    """The grid's DSAC arguments of ``variant``; with ``variance_scale``, an adaptive controller's scale of ``V`` replaced."""
+    params = dict(VARIANTS[variant]["params"])
+    controller = params.get("alpha_controller")
+    if variance_scale is not None and controller is not None and "variance_scale" in controller:
+        params["alpha_controller"] = {**controller, "variance_scale": variance_scale}
+    return params
+
+
+def train(
+    env_id: str, variant: str, timesteps: int, seed: int, folder: str, every: int, variance_scale: str | None = None
+) -> tuple[Any, EpochRecorder]:
     """One variant through rl-zoo3's ExperimentManager, as the grid builds it."""
     from rl_zoo3.exp_manager import ExperimentManager
 
     manager = ExperimentManager(
         argparse.Namespace(algo="dsac", env=env_id, seed=seed), "dsac", env_id, os.path.join(folder, variant),
-        n_timesteps=timesteps, hyperparams=dict(VARIANTS[variant]["params"]), seed=seed, verbose=0,
+        n_timesteps=timesteps, hyperparams=variant_params(variant, variance_scale), seed=seed, verbose=0,
     )  # fmt: skip
     model, _ = manager.setup_experiment()
     recorder = EpochRecorder(every)
@@ -69,17 +85,20 @@ def train(env_id: str, variant: str, timesteps: int, seed: int, folder: str, eve
     return model, recorder
 
 
-def recorded(env_id: str, variant: str, timesteps: int, seed: int, folder: str) -> tuple[list[list[Any]], dict[str, Any]]:
+def recorded(
+    env_id: str, variant: str, timesteps: int, seed: int, folder: str, variance_scale: str | None = None
+) -> tuple[list[list[Any]], dict[str, Any]]:
     """
     The epochs of one variant and its controller's final state (``{}`` for the baseline): read from
     ``<folder>/<variant>/epochs_<env>_seed<seed>_<timesteps>.json`` when an earlier call wrote it (so
     variants can train in parallel processes and one last call draws them all), else trained and written.
     """
-    path = Path(folder) / variant / f"epochs_{env_id}_seed{seed}_{timesteps}.json"
+    suffix = f"_{variance_scale}" if variance_scale is not None else ""
+    path = Path(folder) / variant / f"epochs_{env_id}_seed{seed}_{timesteps}{suffix}.json"
     if path.exists():
         saved = json.loads(path.read_text())
         return saved["rows"], saved["state"]
-    model, recorder = train(env_id, variant, timesteps, seed, folder, every=1000)
+    model, recorder = train(env_id, variant, timesteps, seed, folder, every=1000, variance_scale=variance_scale)
     state = {key: value for key, value in (model.alpha_controller_state or {}).items() if key not in ("signal", "return_mean")}
     model.env.close()
     rows = [list(row) for row in recorder.rows]
@@ -104,13 +123,20 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--folder", default="logs/controllers", help="rl-zoo3 run folders")
     parser.add_argument("--output", default="docs/images/controllers.png")
+    parser.add_argument(
+        "--variance-scale", choices=VARIANCE_SCALES, default=None,
+        help="the adaptive variants' scale of V instead of the grid's (ADAPTIVE_SIGNAL)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     th.set_num_threads(1)
 
     from sb3_dsac.zoo import register_rl_zoo3
 
     register_rl_zoo3()
-    runs = {variant: recorded(args.env, variant, args.timesteps, args.seed, args.folder) for variant in args.variants}
+    runs = {
+        variant: recorded(args.env, variant, args.timesteps, args.seed, args.folder, args.variance_scale)
+        for variant in args.variants
+    }
     fig, axes = plt.subplots(len(args.variants), 1, figsize=(9, 2.3 * len(args.variants)), sharex=True, squeeze=False)
     for ax, variant in zip(axes[:, 0], args.variants, strict=True):
         rows, state = runs[variant]
