@@ -5,6 +5,7 @@ import math
 import torch as th
 
 from sb3_dsac.common.checks import is_positive_number
+from sb3_dsac.common.optim import optimizer_step
 
 
 def initial_ent_coef(ent_coef: object) -> float | None:
@@ -96,5 +97,5 @@ class EntropyCoefficient:
         excess = log_prob.detach().mean() + self.target_entropy
         self.log_ent_coef.grad = -excess.reshape(1)
         loss = -(self.log_ent_coef.detach() * excess).reshape(())
-        self.optimizer.step()
+        optimizer_step(self.optimizer)
         return loss

@@ -24,6 +24,7 @@ from sb3_dsac.common.checks import is_finite_number, is_non_negative_int, is_pos
 from sb3_dsac.common.critic_types import CRITIC_TYPES, check_critic_type
 from sb3_dsac.common.distribution import ReturnDistribution, SoftTDTarget, update_running_std
 from sb3_dsac.common.entropy import EntropyCoefficient, initial_ent_coef
+from sb3_dsac.common.optim import optimizer_step, zero_grad
 from sb3_dsac.common.risk import RiskMeasure
 from sb3_dsac.dsac.policies import CnnPolicy, DSACActor, DSACPolicy, MlpPolicy, MultiInputPolicy
 
@@ -498,9 +499,9 @@ class DSAC(OffPolicyAlgorithm):
             self.return_std_bar.copy_(update_running_std(self.return_std_bar, std, tau_b))
         critic_loss = self.returns.loss(out, next_out, target, self.return_std_bar)
 
-        self.critic.optimizer.zero_grad()
+        zero_grad(self.critic.optimizer)
         critic_loss.backward()
-        self.critic.optimizer.step()
+        optimizer_step(self.critic.optimizer)
         return CriticStats(critic_loss.detach(), std.square().mean(), std.mean(), mean.mean(), ent_coef[0])
 
     def _actor_step(self, observations: th.Tensor, ent_coef: th.Tensor) -> "ActorStats":
@@ -509,10 +510,10 @@ class DSAC(OffPolicyAlgorithm):
         log_prob = log_prob.reshape(-1, 1)
         value = self.returns.policy_value(self.critic(observations, actions_pi), self.risk_measure)
         actor_loss = (ent_coef * log_prob - value).mean()
-        self.actor.optimizer.zero_grad()
+        zero_grad(self.actor.optimizer)
         # Only the actor's gradients: the critic weights get none from this loss
         actor_loss.backward(inputs=self._actor_parameters)
-        self.actor.optimizer.step()
+        optimizer_step(self.actor.optimizer)
         return ActorStats(actor_loss.detach(), self.temperature.update(log_prob))
 
     def _update_target(self) -> None:
