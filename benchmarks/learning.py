@@ -113,6 +113,8 @@ PROTOCOLS: dict[str, Protocol] = {
     "pendulum": Protocol(
         **PENDULUM,
         budgets=(2000, 4000, 6000, 10_000),
+        # The same controller with V over its peak so far: it adapts here where the relative scale ratchets
+        compare_with=(("controller-pendulum", "exp-adaptive-peak"),),
         rows={
             "dsac": Row("dsac", note="DSAC (Gaussian critic), rl-zoo3 preset"),
             "dsac-quantile": Row("dsac", dict(critic_type="quantile"), "DSAC (quantile critic)"),
@@ -121,7 +123,7 @@ PROTOCOLS: dict[str, Protocol] = {
             "dsac-exp-adaptive": Row(
                 "dsac",
                 dict(alpha_controller=EXP_ADAPTIVE),
-                "DSAC with the exponential variance-adaptive controller (the grid's exp-adaptive)",
+                "DSAC, exponential variance-adaptive controller (the grid's exp-adaptive: critic loss, relative scale)",
             ),
         },
     ),
