@@ -4,6 +4,7 @@ rl-zoo3 preset, scored with rliable (interquartile mean, 95 % stratified-bootstr
 
     python benchmarks/learning.py run --protocols ablation-pendulum --workers 2 -f logs/learning
     python benchmarks/learning.py report --protocols ablation-pendulum -f logs/learning -o docs/results
+    python benchmarks/learning.py list --protocols hopper -f logs/learning   # where each run stands
 
 A protocol is one env, a budget, a seed list, an evaluation cadence and its rows (an rl-zoo3
 algorithm plus hyperparameter overrides on top of its preset). Every (row, seed) is one run of
@@ -28,6 +29,7 @@ import os
 import subprocess
 import sys
 import warnings
+import zipfile
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -198,6 +200,30 @@ def archive_file(protocol: str, row: str, seed: int) -> Path:
 def is_finished(folder: Path, protocol: str, row: str, seed: int) -> bool:
     """The run ended (its final model is in ``folder``) or its evaluations are in the archive."""
     return has_final_model(folder, protocol, row, seed) or archive_file(protocol, row, seed).is_file()
+
+
+def checkpoint_step(folder: Path, protocol: str, row: str, seed: int) -> int | None:
+    """The env step of a run's last checkpoint (``num_timesteps`` in its ``model.zip``), None without one."""
+    path = run_folder(folder, protocol, row, seed) / "checkpoint" / "model.zip"
+    if not path.is_file():
+        return None
+    with zipfile.ZipFile(path) as archive:
+        return int(json.loads(archive.read("data"))["num_timesteps"])
+
+
+def point_status(folder: Path, protocol: str, row: str, seed: int) -> str:
+    """Where one run stands: archived (and on which commit), finished in ``folder``, part-way (how far), or to do."""
+    if archive_file(protocol, row, seed).is_file():
+        return f"finished (archived, commit {json.loads(archive_file(protocol, row, seed).read_text())['commit']})"
+    if has_final_model(folder, protocol, row, seed):
+        return "finished (not archived yet: collect)"
+    run = run_folder(folder, protocol, row, seed)
+    if not (run / "evaluations.npz").is_file():
+        return "to do"
+    evaluated = int(np.load(run / "evaluations.npz")["timesteps"][-1])
+    checkpoint = checkpoint_step(folder, protocol, row, seed)
+    resumes = f"resumes from its checkpoint at {checkpoint:,}" if checkpoint is not None else "restarts (no checkpoint)"
+    return f"part-way: evaluated to {evaluated:,} of {PROTOCOLS[protocol].n_timesteps:,} steps, {resumes}"
 
 
 def current_commit() -> str:
@@ -413,7 +439,7 @@ def main(argv: list[str] | None = None) -> None:
     todo = points(args.protocols, args.rows, args.seeds)
     if args.command == "list":
         for point in todo:
-            print(*point, "finished" if is_finished(folder, *point) else "to do")
+            print(*point, point_status(folder, *point))
     elif args.command == "collect":
         found = [p for p in todo if has_final_model(folder, *p) and not archive_file(*p).is_file()]
         for point in found:

@@ -56,3 +56,31 @@ def test_a_finished_run_is_archived_and_still_counts_when_its_folder_is_gone(tmp
     assert learning.scores_at(folder, "idp", "dsac", 50_000) == pytest.approx([9004.5])
     assert learning.scores_at(folder, "idp", "dsac", 20_000) == pytest.approx([results[3].mean()])
     assert json.loads(archived.read_text())["commit"] == "abc1234"
+
+
+def test_list_says_how_far_a_stopped_run_got_and_where_it_resumes(tmp_path, monkeypatch, capsys):
+    from stable_baselines3 import SAC
+
+    import benchmarks.learning as learning
+
+    monkeypatch.setattr(learning, "ARCHIVE", tmp_path / "archive")
+    folder = tmp_path / "logs"
+    run = run_folder(folder, "idp", "sac", 1)
+    (run / "checkpoint").mkdir(parents=True)
+    steps = np.arange(5000, 35_001, 5000)
+    np.savez(run / "evaluations.npz", timesteps=steps, results=np.ones((len(steps), 10)), ep_lengths=np.ones((len(steps), 10)))
+    model = SAC("MlpPolicy", "Pendulum-v1", buffer_size=100)
+    model.num_timesteps = 25_000
+    model.save(run / "checkpoint" / "model.zip")  # what grid_point's checkpoint writes
+
+    assert learning.point_status(folder, "idp", "sac", 1) == (
+        "part-way: evaluated to 35,000 of 50,000 steps, resumes from its checkpoint at 25,000"
+    )
+    assert learning.point_status(folder, "idp", "sac", 2) == "to do"
+    (run / "checkpoint" / "model.zip").unlink()
+    assert learning.point_status(folder, "idp", "sac", 1).endswith("restarts (no checkpoint)")
+    learning.main(["list", "--protocols", "idp", "--rows", "sac", "--seeds", "1", "2", "-f", str(folder)])
+    assert capsys.readouterr().out.splitlines() == [
+        "idp sac 1 part-way: evaluated to 35,000 of 50,000 steps, restarts (no checkpoint)",
+        "idp sac 2 to do",
+    ]
