@@ -213,8 +213,9 @@ def checkpoint_step(folder: Path, protocol: str, row: str, seed: int) -> int | N
 
 def point_status(folder: Path, protocol: str, row: str, seed: int) -> str:
     """Where one run stands: archived (and on which commit), finished in ``folder``, part-way (how far), or to do."""
-    if archive_file(protocol, row, seed).is_file():
-        return f"finished (archived, commit {json.loads(archive_file(protocol, row, seed).read_text())['commit']})"
+    archived = archive_file(protocol, row, seed)
+    if archived.is_file():
+        return f"finished (archived, commit {json.loads(archived.read_text())['commit']})"
     if has_final_model(folder, protocol, row, seed):
         return "finished (not archived yet: collect)"
     run = run_folder(folder, protocol, row, seed)

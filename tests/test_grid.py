@@ -142,3 +142,10 @@ def test_plot_controllers_variance_scale_replaces_only_the_adaptive_scale_and_ke
     # The peak scale measures no reference epoch: the epochs at 1 101 and 2 101 both adapt alpha
     assert state["config"]["variance_scale"] == "peak" and state["epoch"] == 2
     assert not (tmp_path / "exp-adaptive" / "epochs_Pendulum-v1_seed0_2200.json").exists()
+    # A variant that reads no V is the same run on any scale: its one file is read, nothing trains
+    decay = tmp_path / "exp-decay" / "epochs_Pendulum-v1_seed0_2200.json"
+    decay.parent.mkdir()
+    decay.write_text(json.dumps({"rows": [[0, 0.2, None, False]], "state": {"kind": "ExponentialDecayAlpha"}}))
+    assert plot_controllers.recorded("Pendulum-v1", "exp-decay", 2200, 0, str(tmp_path), "peak")[1]["kind"] == (
+        "ExponentialDecayAlpha"
+    )

@@ -11,8 +11,8 @@ log scale); the baseline row shows its learned alpha. Each row's title gives the
 in the band and the longest run of epochs at a clamp. Each variant's epochs are kept in
 ``<folder>/<variant>/epochs_<env>_seed<seed>_<timesteps>.json``: variants can train in parallel
 calls (one ``--variants`` each) and a last call with all of them only draws. ``--variance-scale``
-replaces the adaptive variants' scale of ``V`` (the grid's ``ADAPTIVE_SIGNAL``) and names its files
-``..._<timesteps>_<scale>.json``:
+replaces the adaptive variants' scale of ``V`` (the grid's ``ADAPTIVE_SIGNAL``) and names their files
+``..._<timesteps>_<scale>.json`` (the baseline and the decays, which read no ``V``, keep theirs):
 
     python -m zoo_scripts.plot_controllers --env Humanoid-v4 --variants exp-adaptive --variance-scale peak
 """
@@ -92,8 +92,11 @@ def recorded(
     The epochs of one variant and its controller's final state (``{}`` for the baseline): read from
     ``<folder>/<variant>/epochs_<env>_seed<seed>_<timesteps>.json`` when an earlier call wrote it (so
     variants can train in parallel processes and one last call draws them all), else trained and written.
+    A ``variance_scale`` that changes the variant's arguments adds ``_<scale>`` to the name; a variant
+    that reads no ``V`` keeps its one file.
     """
-    suffix = f"_{variance_scale}" if variance_scale is not None else ""
+    changed = variant_params(variant, variance_scale) != VARIANTS[variant]["params"]
+    suffix = f"_{variance_scale}" if changed else ""
     path = Path(folder) / variant / f"epochs_{env_id}_seed{seed}_{timesteps}{suffix}.json"
     if path.exists():
         saved = json.loads(path.read_text())
