@@ -67,6 +67,9 @@ class Protocol:
     checkpoint_freq: int = 25_000
     #: ``(protocol, row)`` of other protocols that the report shows next to this one's (same env and cadence)
     compare_with: tuple[tuple[str, str], ...] = ()
+    #: Also score each seed by the mean of its last this many evaluations (one evaluation of a few
+    #: episodes swings a lot on MuJoCo tasks); 1: no such column
+    final_window: int = 1
 
 
 SAC = Row("sac", note="SB3 SAC, rl-zoo3 preset")
@@ -170,6 +173,7 @@ PROTOCOLS: dict[str, Protocol] = {
         eval_freq=5000,
         eval_episodes=10,
         budgets=(20_000, 30_000, 50_000),
+        final_window=3,
         rows={"dsac": Row("dsac", note="DSAC, rl-zoo3 preset"), "sac": SAC, "tqc": TQC},
     ),
     "hopper": Protocol(
@@ -179,6 +183,7 @@ PROTOCOLS: dict[str, Protocol] = {
         eval_freq=5000,
         eval_episodes=10,
         budgets=(50_000, 75_000, 100_000),
+        final_window=3,
         rows={"dsac": Row("dsac", note="DSAC, rl-zoo3 preset"), "sac": SAC, "tqc": TQC},
     ),
 }
@@ -316,6 +321,17 @@ def scores_at(folder: Path, protocol: str, row: str, budget: int) -> np.ndarray:
     return np.array(values)
 
 
+def final_scores(folder: Path, protocol: str, row: str) -> np.ndarray:
+    """Each finished seed's mean evaluation return over its last ``final_window`` evaluations."""
+    window = PROTOCOLS[protocol].final_window
+    values = []
+    for seed in PROTOCOLS[protocol].seeds:
+        run = evaluations(folder, protocol, row, seed)
+        if run is not None:
+            values.append(float(run[1][-window:].mean()))
+    return np.array(values)
+
+
 def iqm_with_ci(scores: np.ndarray, reps: int = 5000, seed: int = 0) -> tuple[float, float, float]:
     """rliable's IQM and its 95 % stratified-bootstrap confidence interval over the runs of one task."""
     from rliable import library as rly
@@ -337,12 +353,17 @@ def report(folder: Path, protocol: str, output: Path) -> str:
     if not any(is_finished(folder, source, row, seed) for source, row, _ in table_rows(protocol) for seed in spec.seeds):
         rows = ", ".join(row for _, row, _ in table_rows(protocol))
         return "\n".join([*lines, f"Not started yet (rows: {rows}).", ""]) + "\n"
-    header = "| row | what it changes | " + " | ".join(f"{b:,} steps" for b in spec.budgets) + " | seeds done |"
-    lines += [header, "|" + "---|" * (len(spec.budgets) + 3)]
+    window = spec.final_window
+    first_of_window = spec.n_timesteps - (window - 1) * spec.eval_freq
+    columns = [f"{b:,} steps" for b in spec.budgets]
+    columns += [f"mean of {first_of_window:,}-{spec.n_timesteps:,}"] if window > 1 else []
+    header = "| row | what it changes | " + " | ".join(columns) + " | seeds done |"
+    lines += [header, "|" + "---|" * (len(columns) + 3)]
     for source, row, line in table_rows(protocol):
         cells, done = [], 0
-        for budget in spec.budgets:
-            scores = scores_at(folder, source, row, budget)
+        per_column = [scores_at(folder, source, row, budget) for budget in spec.budgets]
+        per_column += [final_scores(folder, source, row)] if window > 1 else []
+        for scores in per_column:
             done = max(done, len(scores))
             if len(scores) == 0:
                 cells.append("-")
@@ -352,7 +373,13 @@ def report(folder: Path, protocol: str, output: Path) -> str:
         if done:
             label = row if source == protocol else f"{row} ({source})"
             lines.append(f"| {label} | {line.note} | " + " | ".join(cells) + f" | {done} |")
-    lines += ["", "Each cell: IQM of the seeds' deterministic evaluation return [95 % stratified-bootstrap CI] (rliable).", ""]
+    lines += ["", "Each cell: IQM of the seeds' deterministic evaluation return [95 % stratified-bootstrap CI] (rliable)."]
+    if window > 1:
+        lines.append(
+            f"The last column scores each seed by its mean over the last {window} evaluations ({first_of_window:,} to "
+            f"{spec.n_timesteps:,} steps), which one evaluation's swings move less."
+        )
+    lines.append("")
     lines += [median_table(folder, protocol), ""]
     plot_curves(folder, protocol, output / f"learning_{protocol}.png")
     lines.append(f"![{protocol}](learning_{protocol}.png)")

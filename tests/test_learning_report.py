@@ -84,3 +84,24 @@ def test_list_says_how_far_a_stopped_run_got_and_where_it_resumes(tmp_path, monk
         "idp sac 1 part-way: evaluated to 35,000 of 50,000 steps, restarts (no checkpoint)",
         "idp sac 2 to do",
     ]
+
+
+def test_the_final_window_averages_each_seeds_last_evaluations(tmp_path, monkeypatch):
+    import benchmarks.learning as learning
+
+    monkeypatch.setattr(learning, "ARCHIVE", tmp_path / "archive")
+    folder = tmp_path / "logs"
+    steps = np.arange(5000, 100_001, 5000)
+    for seed, last in ((0, 10.0), (1, 900.0)):
+        run = run_folder(folder, "hopper", "dsac", seed)
+        run.mkdir(parents=True)
+        returns = np.full(len(steps), 600.0)
+        returns[-1] = last  # seed 0 falls at its last evaluation
+        np.savez(run / "evaluations.npz", timesteps=steps, results=returns[:, None], ep_lengths=np.ones((len(steps), 1)))
+        (run / "Hopper-v4.zip").write_bytes(b"")
+    assert PROTOCOLS["hopper"].final_window == 3
+    assert learning.scores_at(folder, "hopper", "dsac", 100_000) == pytest.approx([10.0, 900.0])
+    assert learning.final_scores(folder, "hopper", "dsac") == pytest.approx([(1200 + 10) / 3, (1200 + 900) / 3])
+    text = learning.report(folder, "hopper", tmp_path / "out")
+    assert "| mean of 90,000-100,000 |" in text.splitlines()[2]
+    assert "last 3 evaluations (90,000 to 100,000 steps)" in text
