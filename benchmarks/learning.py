@@ -92,6 +92,17 @@ EXP_ADAPTIVE: dict[str, Any] = dict(
     kind="exponential_adaptive", beta=1.0, initial_alpha=0.2, variance_source="critic_loss", variance_scale="relative"
 )
 
+#: Hopper-v4's env, budget, seeds, cadence and budgets: shared by its learning benchmark and its ablation
+HOPPER: dict[str, Any] = dict(
+    env="Hopper-v4",
+    n_timesteps=100_000,
+    seeds=tuple(range(5)),
+    eval_freq=5000,
+    eval_episodes=10,
+    budgets=(50_000, 75_000, 100_000),
+    final_window=3,
+)
+
 PROTOCOLS: dict[str, Protocol] = {
     # Issue: "each factor switched alone", against the DSAC settings before the fix
     "ablation-pendulum": Protocol(
@@ -177,14 +188,23 @@ PROTOCOLS: dict[str, Protocol] = {
         rows={"dsac": Row("dsac", note="DSAC, rl-zoo3 preset"), "sac": SAC, "tqc": TQC},
     ),
     "hopper": Protocol(
-        env="Hopper-v4",
-        n_timesteps=100_000,
-        seeds=tuple(range(5)),
-        eval_freq=5000,
-        eval_episodes=10,
-        budgets=(50_000, 75_000, 100_000),
-        final_window=3,
+        **HOPPER,
         rows={"dsac": Row("dsac", note="DSAC, rl-zoo3 preset"), "sac": SAC, "tqc": TQC},
+    ),
+    # Where DSAC differs from SAC's and TQC's Hopper presets, each switched alone on DSAC's
+    "ablation-hopper": Protocol(
+        **HOPPER,
+        compare_with=(("hopper", "dsac"), ("hopper", "sac"), ("hopper", "tqc")),
+        rows={
+            "relu-2x256": Row(
+                "dsac",
+                {"policy_kwargs": "dict(net_arch=[256, 256], activation_fn=nn.ReLU)"},
+                "nets 3 x 256 GELU -> 2 x 256 ReLU (SAC's and TQC's)",
+            ),
+            "loss-2025": Row(
+                "dsac", {"critic_loss": "dsac-t-2025"}, "the July-2025 critic loss (Huber terms, clamped weight)"
+            ),
+        },
     ),
 }
 
