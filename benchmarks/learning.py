@@ -15,9 +15,14 @@ continues a grid after a reboot; runs start seed by seed, so a partial grid is b
 Evaluation is rl-zoo3's: deterministic actions on a separate env, every ``eval_freq`` env steps.
 
 A finished run's evaluations are also kept in the repository, in
-``docs/results/learning_runs/<protocol>/<env>/<row>/seed<seed>.json`` (steps, per-episode returns and
-the commit it ran on; ``collect`` copies the finished runs of a folder there). ``report`` and ``run``
-read that archive too: a run found there counts as finished, so losing ``logs/`` loses no result.
+``docs/results/learning_runs/<protocol>/<env>/<row>/seed<seed>.json`` (steps, per-episode returns,
+the training episodes' end steps and returns, and the commit it ran on; ``collect`` copies the
+finished runs of a folder there). ``report`` and ``run`` read that archive too: a run found there
+counts as finished, so losing ``logs/`` loses no result.
+
+On the MuJoCo protocols (``final_window``) the report also scores each seed by its mean over the
+last evaluations and by its training episodes over the same span: one evaluation of 10 episodes
+swings a lot there (a Hopper policy that falls at once scores 10 after 800 five thousand steps before).
 
 DSAC rows read ``hyperparams/dsac.yml``; SAC and TQC rows read rl-zoo3's own presets, through
 ``benchmarks/hyperparams/`` for the envs rl-zoo3 has no entry for (see the files).
@@ -257,17 +262,81 @@ def current_commit() -> str:
     return result.stdout.strip() or "unknown"
 
 
+def monitor_episodes(run: Path, n_timesteps: int, checkpoint_freq: int) -> dict[str, list[Any]] | None:
+    """
+    The env step at which each training episode of a finished run ended and its return, from the
+    run's monitor CSV; None without one.
+
+    A resumed run appends to the CSV and its clock (the ``t`` column) starts again, which splits
+    the CSV into one segment per process. Each process but the first resumed from a checkpoint (a
+    multiple of ``checkpoint_freq``): the last one from where its episodes end ``n_timesteps`` (less
+    the unfinished last episode, shorter than ``checkpoint_freq``), the others from the last
+    checkpoint that the one before them reached (0 if none). Episodes that an earlier process logged
+    after a later one's start are dropped: the later one trained those steps again.
+    """
+    path = run / "0.monitor.csv"
+    if not path.is_file():
+        return None
+    table = np.loadtxt(path, delimiter=",", skiprows=2, ndmin=2)
+    if table.size == 0:
+        return dict(end_step=[], returns=[])
+    breaks = np.flatnonzero(np.diff(table[:, 2]) < 0) + 1  # a new process's clock starts again
+    segments = np.split(table, breaks)
+    ends: list[int] = []
+    returns: list[float] = []
+    for index, segment in enumerate(segments):
+        if index == 0:
+            start = 0
+        elif index == len(segments) - 1:
+            start = int((n_timesteps - segment[:, 1].sum()) // checkpoint_freq * checkpoint_freq)
+        else:
+            start = int(ends[-1] // checkpoint_freq * checkpoint_freq) if ends else 0
+        while ends and ends[-1] > start:
+            ends.pop(), returns.pop()
+        ends += [int(end) for end in start + np.cumsum(segment[:, 1])]
+        returns += [round(float(r), 3) for r in segment[:, 0]]
+    return dict(end_step=ends, returns=returns)
+
+
 def archive_run(folder: Path, protocol: str, row: str, seed: int, commit: str) -> Path:
-    """Copy a finished run's ``evaluations.npz`` into the archive as JSON (steps, returns, lengths, commit)."""
-    data = np.load(run_folder(folder, protocol, row, seed) / "evaluations.npz")
+    """
+    Copy a finished run's ``evaluations.npz`` into the archive as JSON (steps, returns, lengths,
+    commit), with its training episodes (:func:`monitor_episodes`) when its monitor CSV is there.
+    """
+    run = run_folder(folder, protocol, row, seed)
+    data = np.load(run / "evaluations.npz")
     record = dict(
         protocol=protocol, env=PROTOCOLS[protocol].env, row=row, seed=seed, commit=commit,
         timesteps=data["timesteps"].tolist(), results=data["results"].tolist(), ep_lengths=data["ep_lengths"].tolist(),
     )  # fmt: skip
+    episodes = monitor_episodes(run, PROTOCOLS[protocol].n_timesteps, PROTOCOLS[protocol].checkpoint_freq)
+    if episodes is not None:
+        record["train_episodes"] = episodes
     path = archive_file(protocol, row, seed)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(record) + "\n")
     return path
+
+
+def add_training_episodes(folder: Path, protocol: str, row: str, seed: int) -> bool:
+    """
+    Add the training episodes to an archived run that has none, from its run folder, if the folder
+    holds the same run (the same evaluations); True if added.
+    """
+    path = archive_file(protocol, row, seed)
+    record = json.loads(path.read_text())
+    run = run_folder(folder, protocol, row, seed)
+    if "train_episodes" in record or not has_final_model(folder, protocol, row, seed):
+        return False
+    data = np.load(run / "evaluations.npz")
+    if data["timesteps"].tolist() != record["timesteps"] or not np.allclose(data["results"], record["results"]):
+        return False
+    episodes = monitor_episodes(run, PROTOCOLS[protocol].n_timesteps, PROTOCOLS[protocol].checkpoint_freq)
+    if episodes is None:
+        return False
+    record["train_episodes"] = episodes
+    path.write_text(json.dumps(record) + "\n")
+    return True
 
 
 def config_file(algo: str, env_id: str) -> str | None:
@@ -352,6 +421,30 @@ def final_scores(folder: Path, protocol: str, row: str) -> np.ndarray:
     return np.array(values)
 
 
+def training_scores(folder: Path, protocol: str, row: str) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Each finished seed's mean return over the training episodes that ended within the final
+    ``(final_window - 1) * eval_freq`` env steps (the span of the last ``final_window`` evaluations),
+    and how many episodes that is; seeds whose training episodes were not kept are left out.
+    """
+    spec = PROTOCOLS[protocol]
+    first = spec.n_timesteps - (spec.final_window - 1) * spec.eval_freq
+    means, counts = [], []
+    for seed in spec.seeds:
+        if has_final_model(folder, protocol, row, seed):
+            episodes = monitor_episodes(run_folder(folder, protocol, row, seed), spec.n_timesteps, spec.checkpoint_freq)
+        elif archive_file(protocol, row, seed).is_file():
+            episodes = json.loads(archive_file(protocol, row, seed).read_text()).get("train_episodes")
+        else:
+            episodes = None
+        if episodes:
+            ends, returns = np.array(episodes["end_step"]), np.array(episodes["returns"])
+            in_window = returns[(ends > first) & (ends <= spec.n_timesteps)]
+            means.append(float(in_window.mean()))
+            counts.append(len(in_window))
+    return np.array(means), np.array(counts)
+
+
 def iqm_with_ci(scores: np.ndarray, reps: int = 5000, seed: int = 0) -> tuple[float, float, float]:
     """rliable's IQM and its 95 % stratified-bootstrap confidence interval over the runs of one task."""
     from rliable import library as rly
@@ -401,6 +494,8 @@ def report(folder: Path, protocol: str, output: Path) -> str:
         )
     lines.append("")
     lines += [median_table(folder, protocol), ""]
+    if window > 1:
+        lines += [training_table(folder, protocol), ""]
     plot_curves(folder, protocol, output / f"learning_{protocol}.png")
     lines.append(f"![{protocol}](learning_{protocol}.png)")
     return "\n".join(lines) + "\n"
@@ -411,6 +506,29 @@ def table_rows(protocol: str) -> list[tuple[str, str, Row]]:
     spec = PROTOCOLS[protocol]
     own = [(protocol, row, line) for row, line in spec.rows.items()]
     return own + [(source, row, PROTOCOLS[source].rows[row]) for source, row in spec.compare_with]
+
+
+def training_table(folder: Path, protocol: str) -> str:
+    """IQM [95 % CI] of :func:`training_scores`: the training episodes over the span of the final window."""
+    spec = PROTOCOLS[protocol]
+    first = spec.n_timesteps - (spec.final_window - 1) * spec.eval_freq
+    lines = [
+        f"| row | training episodes ending in ({first:,}, {spec.n_timesteps:,}]: IQM of the seeds' mean return"
+        " | episodes per seed | seeds |",
+        "|---|---|---|---|",
+    ]
+    for source, row, _ in table_rows(protocol):
+        scores, counts = training_scores(folder, source, row)
+        if len(scores):
+            iqm, low, high = iqm_with_ci(scores)
+            name = row if source == protocol else f"{row} ({source})"
+            lines.append(f"| {name} | {iqm:.0f} [{low:.0f}, {high:.0f}] | {counts.min()}-{counts.max()} | {len(scores)} |")
+    lines.append("")
+    lines.append(
+        "Training episodes act with the stochastic policy's exploration noise; the seeds are those whose training"
+        " episodes were kept (archived with the run, or in its folder)."
+    )
+    return "\n".join(lines)
 
 
 def median_table(folder: Path, protocol: str) -> str:
@@ -493,6 +611,9 @@ def main(argv: list[str] | None = None) -> None:
         for point in found:
             print("archived", archive_run(folder, *point, args.commit or current_commit()))
         print(f"{len(found)} runs archived")
+        filled = [p for p in todo if archive_file(*p).is_file() and add_training_episodes(folder, *p)]
+        for point in filled:
+            print("training episodes added to", archive_file(*point))
     elif args.command == "run":
         left = [p for p in todo if not is_finished(folder, *p)]
         print(f"{len(todo) - len(left)} of {len(todo)} runs finished; {len(left)} to go on {args.workers} workers", flush=True)

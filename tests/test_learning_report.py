@@ -105,3 +105,45 @@ def test_the_final_window_averages_each_seeds_last_evaluations(tmp_path, monkeyp
     text = learning.report(folder, "hopper", tmp_path / "out")
     assert "| mean of 90,000-100,000 |" in text.splitlines()[2]
     assert "last 3 evaluations (90,000 to 100,000 steps)" in text
+
+
+def test_training_episodes_of_a_resumed_run_keep_the_steps_each_process_trained_last(tmp_path):
+    from benchmarks.learning import monitor_episodes
+
+    # Three processes: to 30k (checkpoint at 25k), resumed at 25k to 55k (checkpoint at 50k), resumed at 50k
+    # to the end (100k, the last episode unfinished); 1000-step episodes whose return is the process number
+    segments = [(1, 30), (2, 30), (3, 49)]
+    lines = ['#{"t_start": 0.0, "env_id": "Hopper-v4"}', "r,l,t"]
+    for process, n_episodes in segments:
+        lines += [f"{process},1000,{10.0 * (k + 1)}" for k in range(n_episodes)]  # each process's clock from 0
+    (tmp_path / "0.monitor.csv").write_text("\n".join(lines) + "\n")
+    episodes = monitor_episodes(tmp_path, n_timesteps=100_000, checkpoint_freq=25_000)
+    assert episodes["end_step"] == list(range(1000, 100_000, 1000))
+    assert episodes["returns"] == [1.0] * 25 + [2.0] * 25 + [3.0] * 49
+    assert monitor_episodes(tmp_path / "missing", 100_000, 25_000) is None
+
+
+def test_training_scores_average_the_episodes_of_the_final_window(tmp_path, monkeypatch):
+    import benchmarks.learning as learning
+
+    monkeypatch.setattr(learning, "ARCHIVE", tmp_path / "archive")
+    folder = tmp_path / "logs"
+    run = run_folder(folder, "hopper", "sac", 0)
+    run.mkdir(parents=True)
+    steps = np.arange(5000, 100_001, 5000)
+    np.savez(run / "evaluations.npz", timesteps=steps, results=np.ones((20, 10)), ep_lengths=np.ones((20, 10)))
+    (run / "Hopper-v4.zip").write_bytes(b"")
+    returns = [100.0] * 90 + [700.0] * 9 + [300.0]  # 1000-step episodes: the last 10 end in (90k, 100k]
+    rows = ["#{}", "r,l,t"] + [f"{r},1000,{k + 1}" for k, r in enumerate(returns)]
+    (run / "0.monitor.csv").write_text("\n".join(rows) + "\n")
+    assert learning.training_scores(folder, "hopper", "sac")[0] == pytest.approx([(9 * 700 + 300) / 10])
+    # Archived without its training episodes (as before they were kept): collect adds them, and they outlive the folder
+    learning.main(["collect", "--protocols", "hopper", "--rows", "sac", "-f", str(folder), "--commit", "abc1234"])
+    record = json.loads(learning.archive_file("hopper", "sac", 0).read_text())
+    del record["train_episodes"]
+    learning.archive_file("hopper", "sac", 0).write_text(json.dumps(record))
+    learning.main(["collect", "--protocols", "hopper", "--rows", "sac", "-f", str(folder)])
+    assert len(json.loads(learning.archive_file("hopper", "sac", 0).read_text())["train_episodes"]["returns"]) == 100
+    shutil.rmtree(folder)
+    assert learning.training_scores(folder, "hopper", "sac")[0] == pytest.approx([(9 * 700 + 300) / 10])
+    assert "| sac | 660 [660, 660] | 10-10 | 1 |" in learning.training_table(folder, "hopper")
