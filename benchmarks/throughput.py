@@ -107,8 +107,10 @@ def pin_to_cpu(cpu: int) -> None:
         os.sched_setaffinity(int(thread), {cpu})
 
 
-def run(env_id: str, net: str, algos: list[str], args: argparse.Namespace) -> tuple[dict[str, list[float]], dict[str, float]]:
-    """Each algorithm's steps/s in every interleaved round, and its median CPU/wall over the rounds."""
+def run(
+    env_id: str, net: str, algos: list[str], args: argparse.Namespace
+) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
+    """Each algorithm's steps/s and CPU time / wall time in every interleaved round."""
     models = {algo: make_model(algo, env_id, net, args.learning_starts, args.seed, args.policy_delay) for algo in algos}
     for model in models.values():  # warm-up: fill learning_starts, first updates
         model.learn(args.learning_starts + args.warmup)
@@ -119,7 +121,7 @@ def run(env_id: str, net: str, algos: list[str], args: argparse.Namespace) -> tu
             rate, cpu = timed_chunk(model, args.chunk)
             rates[algo].append(rate)
             cpu_use[algo].append(cpu)
-    return rates, {algo: statistics.median(cpu_use[algo]) for algo in algos}
+    return rates, cpu_use
 
 
 def paired_ratio(rates_a: list[float], rates_b: list[float]) -> float:
@@ -157,16 +159,26 @@ def main() -> None:
     header = ["env", "nets"] + [f"{a} steps/s" for a in args.algos] + [f"{a} / {b}" for a, b in ratios]
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
-    notes = []
+    notes, per_cpu = [], []
     for env_id in args.envs:
         for net in args.nets:
             rates, cpu_use = run(env_id, net, args.algos, args)
             cells = [env_id, net] + [f"{statistics.median(rates[a]):.1f}" for a in args.algos]
             cells += [f"{paired_ratio(rates[a], rates[b]):.2f}x" for a, b in ratios]
             print("| " + " | ".join(cells) + " |", flush=True)
-            notes.append(f"{env_id} {net}: " + ", ".join(f"{a} {cpu_use[a]:.2f}" for a in args.algos))
+            notes.append(f"{env_id} {net}: " + ", ".join(f"{a} {statistics.median(cpu_use[a]):.2f}" for a in args.algos))
+            # Steps per CPU second: the scheduler gives JAX's two threads a larger share of a busy core than
+            # torch's one, so on a shared machine the wall-clock ratio mixes speed with that share
+            per_second = {a: [r / c for r, c in zip(rates[a], cpu_use[a], strict=True)] for a in args.algos}
+            per_cpu.append(
+                f"{env_id} {net}: "
+                + ", ".join(f"{a} / {b} {paired_ratio(per_second[a], per_second[b]):.2f}x" for a, b in ratios)
+            )
     print("\nCPU time / wall time (median over the rounds; 1.00 = one core busy):")
     print("\n".join(notes))
+    if ratios:
+        print("\nThe ratios in steps per CPU second (the same as above when every row has its core to itself):")
+        print("\n".join(per_cpu))
 
 
 if __name__ == "__main__":
