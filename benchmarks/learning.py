@@ -182,6 +182,17 @@ PROTOCOLS: dict[str, Protocol] = {
         compare_with=(("pendulum", "dsac"),),
         rows={"dsac-medium": Row("dsac", dict(matmul_precision="medium"), "DSAC, update matmuls at precision 'medium'")},
     ),
+    # update_order="reference" (DSAC-T's order, opt-in) next to the default order
+    "order-pendulum": Protocol(
+        **PENDULUM,
+        budgets=(2000, 4000, 6000, 10_000),
+        compare_with=(("pendulum", "dsac"),),
+        rows={
+            "dsac-reference": Row(
+                "dsac", dict(update_order="reference"), "DSAC, update_order='reference' (both losses before the steps)"
+            )
+        },
+    ),
     "idp": Protocol(
         env="InvertedDoublePendulum-v4",
         n_timesteps=50_000,

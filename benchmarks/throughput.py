@@ -15,7 +15,9 @@ TQC runs with 2 critics of 25 quantiles (sb3-contrib's defaults), DSAC-quantile 
 
 ``sbx-sac`` and ``sbx-tqc`` are SBX's (``pip install sbx-rl``, JAX) SAC and TQC with the same nets
 (GELU as torch's exact erf form) and, with ``--threads 1``, single-threaded XLA; without sbx they
-are skipped with a message. ``--policy-delay`` sets DSAC's (and SBX SAC's) actor delay.
+are skipped with a message. ``--policy-delay`` sets DSAC's (and SBX SAC's) actor delay. The
+``-medium`` rows run DSAC with ``matmul_precision="medium"``, the ``-reference`` rows with
+``update_order="reference"``.
 
 With ``--threads 1`` the whole process is pinned to one CPU (``--cpu``): JAX runs its computations
 on a thread of its own beside Python's, so unpinned, SBX used 1.6 cores here where torch uses one.
@@ -42,7 +44,10 @@ NETS: dict[str, dict[str, Any]] = {
     "sb3": dict(net_arch=[256, 256], activation_fn=nn.ReLU),
     "paper": dict(net_arch=[256] * 5, activation_fn=nn.GELU),
 }
-ALGOS = ("dsac", "dsac-quantile", "sac", "tqc", "sbx-sac", "sbx-tqc", "dsac-medium", "dsac-quantile-medium")
+ALGOS = (
+    "dsac", "dsac-quantile", "sac", "tqc", "sbx-sac", "sbx-tqc", "dsac-medium", "dsac-quantile-medium",
+    "dsac-reference", "dsac-quantile-reference",
+)  # fmt: skip
 #: The pairs whose ratio the table reports (when both ran)
 RATIOS = (
     ("dsac", "sac"),
@@ -50,6 +55,10 @@ RATIOS = (
     ("dsac-quantile", "tqc"),
     ("dsac", "sbx-sac"),
     ("dsac-quantile", "sbx-tqc"),
+    ("dsac-reference", "dsac"),
+    ("dsac-quantile-reference", "dsac-quantile"),
+    ("dsac-reference", "sbx-sac"),
+    ("dsac-quantile-reference", "sbx-tqc"),
     ("dsac-medium", "sbx-sac"),
     ("dsac-quantile-medium", "sbx-tqc"),
 )
@@ -71,12 +80,14 @@ def make_model(
     """Build one model with the shared settings of the comparison (``dsac``: the class of the DSAC rows)."""
     common = dict(batch_size=256, learning_starts=learning_starts, train_freq=1, gradient_steps=1, seed=seed, verbose=0)
     policy_kwargs = dict(NETS[net])
-    if algo.startswith("dsac"):  # "-medium": the update's matmuls at precision "medium" (bfloat16)
+    if algo.startswith("dsac"):
+        # "-medium": the update's matmuls at precision "medium" (bfloat16); "-reference": DSAC-T's update order
         precision = "medium" if algo.endswith("-medium") else None
         quantile = dict(critic_type="quantile", n_quantiles=N_QUANTILES) if "quantile" in algo else {}
+        order = dict(update_order="reference") if algo.endswith("-reference") else {}
         return dsac(
             "MlpPolicy", env_id, policy_kwargs=policy_kwargs, policy_delay=policy_delay, matmul_precision=precision,
-            **quantile, **common,
+            **quantile, **order, **common,
         )  # fmt: skip
     if algo == "sbx-sac":
         import sbx

@@ -259,6 +259,7 @@ BAD_ARGUMENTS = [
     (dict(learning_rate=-1e-3), "learning_rate must be a float >= 0 or a schedule"),
     (dict(update_stats_window=0), "update_stats_window must be an integer >= 1"),
     (dict(matmul_precision="bf16"), r"matmul_precision must be one of \(None, 'highest', 'high', 'medium'\)"),
+    (dict(update_order="dsac-t"), r"update_order must be one of \('sb3', 'reference'\)"),
     (dict(alpha_controller=dict(kind="cosine")), "alpha_controller must be None or a dict with kind in"),
     (dict(alpha_controller=dict(kind="linear_adaptive", v_low=1.0, v_high=0.5)), "v_low must be < v_high"),
     (dict(alpha_controller=dict(kind="linear_decay", gama_decay=0.1)), "unexpected keyword argument 'gama_decay'"),

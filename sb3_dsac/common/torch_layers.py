@@ -61,6 +61,26 @@ class BatchedLinear(nn.Module):
             out.baddbmm_(x.unsqueeze(0).expand(self.n_members, *x.shape), rows)
         return out
 
+    def forward_branches(self, shared: th.Tensor, branches: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
+        """
+        The layer applied to the concatenation ``(shared, b)`` for each ``b`` in ``branches``, the
+        product with the shared input computed once: the critics read the same observations with the
+        replay actions and with the policy's actions.
+
+        :param shared: ``(batch, d_shared)``, the leading features of every branch's input
+        :param branches: Each ``(batch, in_features - d_shared)``
+        :return: One ``(n_members, batch, out_features)`` per branch
+        """
+        n_shared = shared.shape[-1]
+        for branch in branches:
+            if n_shared + branch.shape[-1] != self.in_features:
+                raise ValueError(
+                    f"inputs have {n_shared + branch.shape[-1]} features in all, the layer expects {self.in_features}"
+                )
+        shared_rows, branch_rows = self.weight.split([n_shared, self.in_features - n_shared], dim=1)
+        base = th.baddbmm(self.bias, shared.unsqueeze(0).expand(self.n_members, *shared.shape), shared_rows)
+        return tuple(th.baddbmm(base, b.unsqueeze(0).expand(self.n_members, *b.shape), branch_rows) for b in branches)
+
     def extra_repr(self) -> str:
         return f"n_members={self.n_members}, in_features={self.in_features}, out_features={self.out_features}"
 
@@ -104,3 +124,18 @@ class BatchedMLP(nn.Module):
         for layer in rest:
             out = layer(out)
         return out.transpose(0, 1)
+
+    def forward_branches(self, shared: th.Tensor, branches: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
+        """
+        The networks on ``(shared, b)`` for each ``b`` in ``branches``, the first layer's product with
+        ``shared`` computed once (:meth:`BatchedLinear.forward_branches`).
+
+        :return: One ``(batch, n_members, output_dim)`` per branch
+        """
+        first, *rest = self.layers
+        outs = []
+        for out in first.forward_branches(shared, branches):
+            for layer in rest:
+                out = layer(out)
+            outs.append(out.transpose(0, 1))
+        return tuple(outs)

@@ -32,6 +32,8 @@ SelfDSAC = TypeVar("SelfDSAC", bound="DSAC")
 
 #: ``matmul_precision`` values: torch's ``set_float32_matmul_precision`` levels, or None (untouched)
 MATMUL_PRECISIONS = (None, "highest", "high", "medium")
+#: ``update_order`` values: SB3 SAC's (critic step, then the actor loss on the stepped critics) or DSAC-T's
+UPDATE_ORDERS = ("sb3", "reference")
 
 
 @contextlib.contextmanager
@@ -144,6 +146,11 @@ class DSAC(OffPolicyAlgorithm):
         units, ``"medium"`` runs them in bfloat16), set for each :meth:`train` call and restored
         after it, so rollouts, evaluation and the rest of the process keep theirs. None (default):
         torch's setting, untouched. It changes the numerics: see the README's "Speed"
+    :param update_order: ``"sb3"`` (default, SB3 SAC's): the critics step, then the actor loss reads
+        the stepped critics. ``"reference"`` (DSAC-T's ``dsac_v2.py``): on the updates where the actor
+        steps, both losses read the critics before their step, which lets them share the first
+        critic layer's product with the observations (fewer matrix products per update), then both
+        step. The two orders give different numbers: see the README's "Defaults and where they come from"
     :param check_inputs: Refuse (``ValueError``) observations and rewards with NaN or inf from the
         environment. Non-finite losses always stop training with a ``FloatingPointError`` that
         names the quantity and the gradient step.
@@ -200,6 +207,7 @@ class DSAC(OffPolicyAlgorithm):
         alpha_controller: dict[str, Any] | None = None,
         update_stats_window: int = 10_000,
         matmul_precision: str | None = None,
+        update_order: str = "sb3",
         check_inputs: bool = True,
         use_sde: bool = False,
         sde_sample_freq: int = -1,
@@ -284,6 +292,7 @@ class DSAC(OffPolicyAlgorithm):
         self.alpha_controller = alpha_controller
         self.update_stats_window = update_stats_window
         self.matmul_precision = matmul_precision
+        self.update_order = update_order
         self.check_inputs = check_inputs
         #: The state of the controller that drives alpha (see :mod:`sb3_dsac.callbacks`); saved with the model
         self.alpha_controller_state: dict[str, Any] | None = None
@@ -346,6 +355,8 @@ class DSAC(OffPolicyAlgorithm):
             raise ValueError(f"update_stats_window must be an integer >= 1, got {self.update_stats_window!r}")
         if self.matmul_precision not in MATMUL_PRECISIONS:
             raise ValueError(f"matmul_precision must be one of {MATMUL_PRECISIONS}, got {self.matmul_precision!r}")
+        if self.update_order not in UPDATE_ORDERS:
+            raise ValueError(f"update_order must be one of {UPDATE_ORDERS}, got {self.update_order!r}")
 
     def _critic_type_options(self) -> dict[str, Any]:
         """
@@ -460,9 +471,17 @@ class DSAC(OffPolicyAlgorithm):
             if self.use_sde:
                 self.actor.reset_noise()
             ent_coef = self.temperature.tensor()
-            critic_stats.append(self._critic_step(replay_data, ent_coef))
-            if self._n_updates % self.policy_delay == 0:
-                actor_stats.append(self._actor_step(replay_data.observations, ent_coef))
+            actor_update = self._n_updates % self.policy_delay == 0
+            actor_stat: ActorStats | None = None
+            if actor_update and self.update_order == "reference":
+                critic_stat, actor_stat = self._joint_step(replay_data, ent_coef)
+            else:
+                critic_stat = self._critic_step(replay_data, ent_coef)
+                if actor_update:
+                    actor_stat = self._actor_step(replay_data.observations, ent_coef)
+            critic_stats.append(critic_stat)
+            if actor_stat is not None:
+                actor_stats.append(actor_stat)
                 self._update_target()
 
         self._record_stats(
@@ -481,8 +500,8 @@ class DSAC(OffPolicyAlgorithm):
             observations=replay_data.observations.float(), next_observations=replay_data.next_observations.float()
         )
 
-    def _critic_step(self, replay_data: ReplayBufferSamples, ent_coef: th.Tensor) -> "CriticStats":
-        """One gradient step of the critics; the critic type gives the loss, everything else is shared."""
+    def _soft_td_target(self, replay_data: ReplayBufferSamples, ent_coef: th.Tensor) -> tuple[th.Tensor, SoftTDTarget]:
+        """The target critics' output at ``(s', a' ~ pi(s'))`` and the shared parts of the soft TD target (no gradients)."""
         discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
         with th.no_grad():
             next_actions, next_log_prob = self.actor.action_log_prob(replay_data.next_observations)
@@ -492,29 +511,63 @@ class DSAC(OffPolicyAlgorithm):
                 not_done_discount=(1.0 - replay_data.dones) * discounts,
                 entropy_term=ent_coef * next_log_prob.reshape(-1, 1),
             )
-        out = self.critic(replay_data.observations, replay_data.actions)
+        return next_out, target
+
+    def _critic_loss(
+        self, out: th.Tensor, next_out: th.Tensor, target: SoftTDTarget, ent_coef: th.Tensor
+    ) -> tuple[th.Tensor, "CriticStats"]:
+        """The critic type's loss of the critics' output at ``(s, a)``, after ``sigma_bar`` took in its std."""
         with th.no_grad():
             mean, std = (moment.detach() for moment in self.returns.moments(out))  # the Gaussian's are views of out
             tau_b = self.tau if self.tau_b is None else self.tau_b
             self.return_std_bar.copy_(update_running_std(self.return_std_bar, std, tau_b))
         critic_loss = self.returns.loss(out, next_out, target, self.return_std_bar)
+        return critic_loss, CriticStats(critic_loss.detach(), std.square().mean(), std.mean(), mean.mean(), ent_coef[0])
 
+    def _actor_loss(self, log_prob: th.Tensor, out_pi: th.Tensor, ent_coef: th.Tensor) -> th.Tensor:
+        """``mean(alpha log pi(a|s) - value(s, a))`` with ``a ~ pi(s)``, the value read from the critics' output ``out_pi``."""
+        return (ent_coef * log_prob - self.returns.policy_value(out_pi, self.risk_measure)).mean()
+
+    def _critic_step(self, replay_data: ReplayBufferSamples, ent_coef: th.Tensor) -> "CriticStats":
+        """One gradient step of the critics; the critic type gives the loss, everything else is shared."""
+        next_out, target = self._soft_td_target(replay_data, ent_coef)
+        out = self.critic(replay_data.observations, replay_data.actions)
+        critic_loss, stats = self._critic_loss(out, next_out, target, ent_coef)
         zero_grad(self.critic.optimizer)
         critic_loss.backward()
         optimizer_step(self.critic.optimizer)
-        return CriticStats(critic_loss.detach(), std.square().mean(), std.mean(), mean.mean(), ent_coef[0])
+        return stats
 
     def _actor_step(self, observations: th.Tensor, ent_coef: th.Tensor) -> "ActorStats":
         """One gradient step of the actor ``mean(alpha log pi - value)``, then the temperature's own step."""
         actions_pi, log_prob = self.actor.action_log_prob(observations)
         log_prob = log_prob.reshape(-1, 1)
-        value = self.returns.policy_value(self.critic(observations, actions_pi), self.risk_measure)
-        actor_loss = (ent_coef * log_prob - value).mean()
+        actor_loss = self._actor_loss(log_prob, self.critic(observations, actions_pi), ent_coef)
         zero_grad(self.actor.optimizer)
         # Only the actor's gradients: the critic weights get none from this loss
         actor_loss.backward(inputs=self._actor_parameters)
         optimizer_step(self.actor.optimizer)
         return ActorStats(actor_loss.detach(), self.temperature.update(log_prob))
+
+    def _joint_step(self, replay_data: ReplayBufferSamples, ent_coef: th.Tensor) -> tuple["CriticStats", "ActorStats"]:
+        """
+        ``update_order="reference"``: the critic and actor losses both on the critics before their
+        step (DSAC-T's order), so the critics read the observations once for both (the first layer's
+        product with them is shared); then both backward passes, both steps and the temperature's.
+        """
+        next_out, target = self._soft_td_target(replay_data, ent_coef)
+        actions_pi, log_prob = self.actor.action_log_prob(replay_data.observations)
+        log_prob = log_prob.reshape(-1, 1)
+        out, out_pi = self.critic.forward_branches(replay_data.observations, (replay_data.actions, actions_pi))
+        critic_loss, critic_stats = self._critic_loss(out, next_out, target, ent_coef)
+        actor_loss = self._actor_loss(log_prob, out_pi, ent_coef)
+        zero_grad(self.critic.optimizer)
+        critic_loss.backward()  # reaches the critics only: out reads the replay actions
+        zero_grad(self.actor.optimizer)
+        actor_loss.backward(inputs=self._actor_parameters)
+        optimizer_step(self.critic.optimizer)
+        optimizer_step(self.actor.optimizer)
+        return critic_stats, ActorStats(actor_loss.detach(), self.temperature.update(log_prob))
 
     def _update_target(self) -> None:
         """Polyak update of the target critics: ``target <- (1 - tau) target + tau online``."""

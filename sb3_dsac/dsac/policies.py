@@ -113,6 +113,17 @@ class DistributionalCritic(BaseModel):
             features = self.extract_features(obs, self.features_extractor)
         return self.q_net(features, actions)
 
+    def forward_branches(self, obs: PyTorchObs, actions: tuple[th.Tensor, ...]) -> tuple[th.Tensor, ...]:
+        """
+        The critics on ``obs`` with each of ``actions``, the observation features and the first
+        layer's product with them computed once.
+
+        :return: One ``(batch, n_critics, output_dim)`` per entry of ``actions``
+        """
+        with th.set_grad_enabled(not self.share_features_extractor):
+            features = self.extract_features(obs, self.features_extractor)
+        return self.q_net.forward_branches(features, actions)
+
 
 class DSACPolicy(SACPolicy):
     """
