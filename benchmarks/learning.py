@@ -76,6 +76,11 @@ class Protocol:
     #: episodes swings a lot on MuJoCo tasks); 1: no such column
     final_window: int = 1
 
+    @property
+    def final_window_start(self) -> int:
+        """The env step of the first of the last ``final_window`` evaluations."""
+        return self.n_timesteps - (self.final_window - 1) * self.eval_freq
+
 
 SAC = Row("sac", note="SB3 SAC, rl-zoo3 preset")
 #: DSAC's Pendulum preset as it was before the learning-speed fix, every suspect pinned
@@ -408,6 +413,16 @@ def evaluations(folder: Path, protocol: str, row: str, seed: int) -> tuple[np.nd
     return None
 
 
+def training_episodes(folder: Path, protocol: str, row: str, seed: int) -> dict[str, list[Any]] | None:
+    """A finished run's training episodes (:func:`monitor_episodes`, from ``folder``, else the archive); None if not kept."""
+    spec = PROTOCOLS[protocol]
+    if has_final_model(folder, protocol, row, seed):
+        return monitor_episodes(run_folder(folder, protocol, row, seed), spec.n_timesteps, spec.checkpoint_freq)
+    if archive_file(protocol, row, seed).is_file():
+        return json.loads(archive_file(protocol, row, seed).read_text()).get("train_episodes")
+    return None
+
+
 def scores_at(folder: Path, protocol: str, row: str, budget: int) -> np.ndarray:
     """Each finished seed's evaluation return at ``budget`` env steps."""
     values = []
@@ -439,15 +454,10 @@ def training_scores(folder: Path, protocol: str, row: str) -> tuple[np.ndarray, 
     and how many episodes that is; seeds whose training episodes were not kept are left out.
     """
     spec = PROTOCOLS[protocol]
-    first = spec.n_timesteps - (spec.final_window - 1) * spec.eval_freq
+    first = spec.final_window_start
     means, counts = [], []
     for seed in spec.seeds:
-        if has_final_model(folder, protocol, row, seed):
-            episodes = monitor_episodes(run_folder(folder, protocol, row, seed), spec.n_timesteps, spec.checkpoint_freq)
-        elif archive_file(protocol, row, seed).is_file():
-            episodes = json.loads(archive_file(protocol, row, seed).read_text()).get("train_episodes")
-        else:
-            episodes = None
+        episodes = training_episodes(folder, protocol, row, seed)
         if episodes:
             ends, returns = np.array(episodes["end_step"]), np.array(episodes["returns"])
             in_window = returns[(ends > first) & (ends <= spec.n_timesteps)]
@@ -477,8 +487,7 @@ def report(folder: Path, protocol: str, output: Path) -> str:
     if not any(is_finished(folder, source, row, seed) for source, row, _ in table_rows(protocol) for seed in spec.seeds):
         rows = ", ".join(row for _, row, _ in table_rows(protocol))
         return "\n".join([*lines, f"Not started yet (rows: {rows}).", ""]) + "\n"
-    window = spec.final_window
-    first_of_window = spec.n_timesteps - (window - 1) * spec.eval_freq
+    window, first_of_window = spec.final_window, spec.final_window_start
     columns = [f"{b:,} steps" for b in spec.budgets]
     columns += [f"mean of {first_of_window:,}-{spec.n_timesteps:,}"] if window > 1 else []
     header = "| row | what it changes | " + " | ".join(columns) + " | seeds done |"
@@ -495,8 +504,7 @@ def report(folder: Path, protocol: str, output: Path) -> str:
             iqm, low, high = iqm_with_ci(scores)
             cells.append(f"{iqm:.0f} [{low:.0f}, {high:.0f}]")
         if done:
-            label = row if source == protocol else f"{row} ({source})"
-            lines.append(f"| {label} | {line.note} | " + " | ".join(cells) + f" | {done} |")
+            lines.append(f"| {row_label(protocol, source, row)} | {line.note} | " + " | ".join(cells) + f" | {done} |")
     lines += ["", "Each cell: IQM of the seeds' deterministic evaluation return [95 % stratified-bootstrap CI] (rliable)."]
     if window > 1:
         lines.append(
@@ -519,10 +527,15 @@ def table_rows(protocol: str) -> list[tuple[str, str, Row]]:
     return own + [(source, row, PROTOCOLS[source].rows[row]) for source, row in spec.compare_with]
 
 
+def row_label(protocol: str, source: str, row: str) -> str:
+    """A row's name in ``protocol``'s report: a compared row names the protocol it comes from."""
+    return row if source == protocol else f"{row} ({source})"
+
+
 def training_table(folder: Path, protocol: str) -> str:
     """IQM [95 % CI] of :func:`training_scores`: the training episodes over the span of the final window."""
     spec = PROTOCOLS[protocol]
-    first = spec.n_timesteps - (spec.final_window - 1) * spec.eval_freq
+    first = spec.final_window_start
     lines = [
         f"| row | training episodes ending in ({first:,}, {spec.n_timesteps:,}]: IQM of the seeds' mean return"
         " | episodes per seed | seeds |",
@@ -532,8 +545,8 @@ def training_table(folder: Path, protocol: str) -> str:
         scores, counts = training_scores(folder, source, row)
         if len(scores):
             iqm, low, high = iqm_with_ci(scores)
-            name = row if source == protocol else f"{row} ({source})"
-            lines.append(f"| {name} | {iqm:.0f} [{low:.0f}, {high:.0f}] | {counts.min()}-{counts.max()} | {len(scores)} |")
+            cells = [row_label(protocol, source, row), f"{iqm:.0f} [{low:.0f}, {high:.0f}]", f"{counts.min()}-{counts.max()}"]
+            lines.append("| " + " | ".join(cells) + f" | {len(scores)} |")
     lines.append("")
     lines.append(
         "Training episodes act with the stochastic policy's exploration noise; the seeds are those whose training"
@@ -553,7 +566,7 @@ def median_table(folder: Path, protocol: str) -> str:
         per_budget = [scores_at(folder, source, row, budget) for budget in spec.budgets]
         if not len(per_budget[-1]):
             continue
-        name = row if source == protocol else f"{row} ({source})"
+        name = row_label(protocol, source, row)
         cells = [f"{np.median(x):.1f} / {x.min():.1f}" if len(x) else "-" for x in per_budget]
         line = f"| {name} | " + " | ".join(cells) + " |"
         if pendulum:
@@ -585,8 +598,7 @@ def plot_curves(folder: Path, protocol: str, path: Path) -> None:
             n = len(scores_at(folder, source, row, xs[-1]))
             style = "--" if line.algo != "dsac" else "-"
             colour = colours[(2 * index) % 20 + (2 * index) // 20]
-            name = row if source == protocol else f"{row} ({source})"
-            ax.plot(xs, iqms, style, color=colour, label=f"{name}, {n} seeds")
+            ax.plot(xs, iqms, style, color=colour, label=f"{row_label(protocol, source, row)}, {n} seeds")
             ax.fill_between(xs, lows, highs, alpha=0.12, color=colour)
     ax.set_xlabel("env steps")
     ax.set_ylabel("evaluation return (IQM over seeds)")

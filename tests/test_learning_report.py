@@ -9,6 +9,19 @@ import pytest
 from benchmarks.learning import PROTOCOLS, iqm_with_ci, points, run_folder, table_rows
 
 
+def write_run(folder, protocol, row, seed, results, finished=True):
+    """A run folder as grid_point leaves it: ``evaluations.npz`` (one row of ``results`` per evaluation, every
+    ``eval_freq`` steps) and, when ``finished``, the final model's file."""
+    spec = PROTOCOLS[protocol]
+    run = run_folder(folder, protocol, row, seed)
+    run.mkdir(parents=True, exist_ok=True)
+    steps = np.arange(1, len(results) + 1) * spec.eval_freq
+    np.savez(run / "evaluations.npz", timesteps=steps, results=results, ep_lengths=np.ones_like(results))
+    if finished:
+        (run / f"{spec.env}.zip").write_bytes(b"")
+    return run
+
+
 def test_iqm_is_the_mean_of_the_middle_half_with_an_interval_around_it():
     scores = np.arange(1.0, 9.0)  # IQM of 1..8: the mean of 3, 4, 5, 6
     iqm, low, high = iqm_with_ci(scores, reps=2000)
@@ -38,13 +51,10 @@ def test_a_finished_run_is_archived_and_still_counts_when_its_folder_is_gone(tmp
 
     monkeypatch.setattr(learning, "ARCHIVE", tmp_path / "archive")
     folder = tmp_path / "logs"
-    run = run_folder(folder, "idp", "dsac", 2)
-    run.mkdir(parents=True)
-    steps = np.arange(5000, 50_001, 5000)
-    results = np.linspace(100.0, 9000.0, len(steps))[:, None] + np.arange(10.0)  # 10 episodes per evaluation
-    np.savez(run / "evaluations.npz", timesteps=steps, results=results, ep_lengths=np.ones_like(results))
+    results = np.linspace(100.0, 9000.0, 10)[:, None] + np.arange(10.0)  # 10 evaluations of 10 episodes, to 50k
+    write_run(folder, "idp", "dsac", 2, results, finished=False)
     assert not learning.is_finished(folder, "idp", "dsac", 2)  # no final model yet: still running
-    (run / "InvertedDoublePendulum-v4.zip").write_bytes(b"")
+    write_run(folder, "idp", "dsac", 2, results)
     assert learning.is_finished(folder, "idp", "dsac", 2)
     assert learning.scores_at(folder, "idp", "dsac", 50_000) == pytest.approx([9004.5])
 
@@ -65,10 +75,8 @@ def test_list_says_how_far_a_stopped_run_got_and_where_it_resumes(tmp_path, monk
 
     monkeypatch.setattr(learning, "ARCHIVE", tmp_path / "archive")
     folder = tmp_path / "logs"
-    run = run_folder(folder, "idp", "sac", 1)
-    (run / "checkpoint").mkdir(parents=True)
-    steps = np.arange(5000, 35_001, 5000)
-    np.savez(run / "evaluations.npz", timesteps=steps, results=np.ones((len(steps), 10)), ep_lengths=np.ones((len(steps), 10)))
+    run = write_run(folder, "idp", "sac", 1, np.ones((7, 10)), finished=False)  # evaluated to 35k
+    (run / "checkpoint").mkdir()
     model = SAC("MlpPolicy", "Pendulum-v1", buffer_size=100)
     model.num_timesteps = 25_000
     model.save(run / "checkpoint" / "model.zip")  # what grid_point's checkpoint writes
@@ -91,14 +99,10 @@ def test_the_final_window_averages_each_seeds_last_evaluations(tmp_path, monkeyp
 
     monkeypatch.setattr(learning, "ARCHIVE", tmp_path / "archive")
     folder = tmp_path / "logs"
-    steps = np.arange(5000, 100_001, 5000)
     for seed, last in ((0, 10.0), (1, 900.0)):
-        run = run_folder(folder, "hopper", "dsac", seed)
-        run.mkdir(parents=True)
-        returns = np.full(len(steps), 600.0)
+        returns = np.full(20, 600.0)  # every 5 000 steps to 100 000
         returns[-1] = last  # seed 0 falls at its last evaluation
-        np.savez(run / "evaluations.npz", timesteps=steps, results=returns[:, None], ep_lengths=np.ones((len(steps), 1)))
-        (run / "Hopper-v4.zip").write_bytes(b"")
+        write_run(folder, "hopper", "dsac", seed, returns[:, None])
     assert PROTOCOLS["hopper"].final_window == 3
     assert learning.scores_at(folder, "hopper", "dsac", 100_000) == pytest.approx([10.0, 900.0])
     assert learning.final_scores(folder, "hopper", "dsac") == pytest.approx([(1200 + 10) / 3, (1200 + 900) / 3])
@@ -128,11 +132,7 @@ def test_training_scores_average_the_episodes_of_the_final_window(tmp_path, monk
 
     monkeypatch.setattr(learning, "ARCHIVE", tmp_path / "archive")
     folder = tmp_path / "logs"
-    run = run_folder(folder, "hopper", "sac", 0)
-    run.mkdir(parents=True)
-    steps = np.arange(5000, 100_001, 5000)
-    np.savez(run / "evaluations.npz", timesteps=steps, results=np.ones((20, 10)), ep_lengths=np.ones((20, 10)))
-    (run / "Hopper-v4.zip").write_bytes(b"")
+    run = write_run(folder, "hopper", "sac", 0, np.ones((20, 10)))
     returns = [100.0] * 90 + [700.0] * 9 + [300.0]  # 1000-step episodes: the last 10 end in (90k, 100k]
     rows = ["#{}", "r,l,t"] + [f"{r},1000,{k + 1}" for k, r in enumerate(returns)]
     (run / "0.monitor.csv").write_text("\n".join(rows) + "\n")
