@@ -33,7 +33,6 @@ import json
 import os
 import subprocess
 import sys
-import warnings
 import zipfile
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -467,17 +466,26 @@ def training_scores(folder: Path, protocol: str, row: str) -> tuple[np.ndarray, 
 
 
 def iqm_with_ci(scores: np.ndarray, reps: int = 5000, seed: int = 0) -> tuple[float, float, float]:
-    """rliable's IQM and its 95 % stratified-bootstrap confidence interval over the runs of one task."""
+    """rliable's IQM and its 95 % stratified-bootstrap confidence interval over the runs of one task.
+
+    rliable 1.2's ``StratifiedBootstrap`` draws its resamples from numpy's global generator, so neither its
+    ``random_state`` nor arch's ``seed`` fixes them; here the same resampling (runs drawn with replacement within
+    the task) draws from the bootstrap's own seeded generator, and a report reads the same on every call.
+    """
     from rliable import library as rly
     from rliable import metrics
 
-    with warnings.catch_warnings():  # arch's notice that random_state is deprecated, passed on by rliable 1.2
-        warnings.simplefilter("ignore", FutureWarning)
-        estimate, interval = rly.get_interval_estimates(
-            {"row": scores.reshape(-1, 1)}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
-            random_state=np.random.RandomState(seed),
-        )  # fmt: skip
-    return float(estimate["row"][0]), float(interval["row"][0, 0]), float(interval["row"][1, 0])
+    class SeededStratifiedBootstrap(rly.StratifiedBootstrap):
+        def update_indices(self) -> tuple[np.ndarray, ...]:
+            return (self.generator.choice(self._num_items, self._args_shape, replace=True), *self._strata_indices)
+
+    def iqm(x: np.ndarray) -> np.ndarray:
+        return np.array([metrics.aggregate_iqm(x)])
+
+    runs = scores.reshape(-1, 1)  # (runs, tasks): one task
+    bootstrap = SeededStratifiedBootstrap(runs, seed=seed)
+    interval = bootstrap.conf_int(iqm, reps=reps, size=0.95, method="percentile")
+    return float(iqm(runs)[0]), float(interval[0, 0]), float(interval[1, 0])
 
 
 def report(folder: Path, protocol: str, output: Path) -> str:

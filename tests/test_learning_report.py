@@ -31,6 +31,17 @@ def test_iqm_is_the_mean_of_the_middle_half_with_an_interval_around_it():
     assert iqm_with_ci(np.append(scores[:-1], 1e6), reps=200)[0] == pytest.approx(4.5)
 
 
+def test_the_interval_is_the_same_on_every_call_and_moves_with_the_seed():
+    # A regenerated report must not move its CI ends: five Hopper-like scores, whose bootstrap has many distinct draws
+    scores = np.array([558.0, 779.0, 560.0, 10.0, 1347.0])
+    first = iqm_with_ci(scores, reps=500)
+    assert all(iqm_with_ci(scores, reps=500) == first for _ in range(3))
+    np.random.seed(1)  # rliable's own bootstrap draws from numpy's global generator: this one must not
+    assert iqm_with_ci(scores, reps=500) == first
+    assert iqm_with_ci(scores, reps=500, seed=1)[0] == first[0]
+    assert any(iqm_with_ci(scores, reps=500, seed=seed)[1:] != first[1:] for seed in (1, 2, 3))
+
+
 def test_every_protocol_names_rows_the_report_can_find():
     for name, spec in PROTOCOLS.items():
         for source, row, line in table_rows(name):
