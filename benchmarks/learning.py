@@ -18,7 +18,8 @@ A finished run's evaluations are also kept in the repository, in
 ``docs/results/learning_runs/<protocol>/<env>/<row>/seed<seed>.json`` (steps, per-episode returns,
 the training episodes' end steps and returns, and the commit it ran on; ``collect`` copies the
 finished runs of a folder there). ``report`` and ``run`` read that archive too: a run found there
-counts as finished, so losing ``logs/`` loses no result.
+counts as finished, so losing ``logs/`` loses no result. A run whose settings are those of another
+protocol's row is archived under both names (its JSON's ``archived_from`` names the first).
 
 On the MuJoCo protocols (``final_window``) the report also scores each seed by its mean over the
 last evaluations and by its training episodes over the same span: one evaluation of 10 episodes
@@ -100,6 +101,10 @@ PENDULUM: dict[str, Any] = dict(env="Pendulum-v1", n_timesteps=10_000, seeds=tup
 EXP_ADAPTIVE: dict[str, Any] = dict(
     kind="exponential_adaptive", beta=1.0, initial_alpha=0.2, variance_source="critic_loss", variance_scale="relative"
 )
+
+#: DSAC-T's networks (DSAC's class default); the MuJoCo preset had them until ablation-hopper measured SAC's
+DSAC_T_NETS: dict[str, Any] = dict(policy_kwargs="dict(net_arch=[256, 256, 256], activation_fn=nn.GELU)")
+DSAC_T_NETS_NOTE = "DSAC with DSAC-T's 3 x 256 GELU nets (the MuJoCo preset's until 2026-12-16)"
 
 #: Hopper-v4's env, budget, seeds, cadence and budgets: shared by its learning benchmark and its ablation
 HOPPER: dict[str, Any] = dict(
@@ -205,24 +210,43 @@ PROTOCOLS: dict[str, Protocol] = {
         eval_episodes=10,
         budgets=(20_000, 30_000, 50_000),
         final_window=3,
-        rows={"dsac": Row("dsac", note="DSAC, rl-zoo3 preset"), "sac": SAC, "tqc": TQC},
+        rows={
+            "dsac": Row("dsac", note="DSAC, rl-zoo3 preset"),
+            "sac": SAC,
+            "tqc": TQC,
+            "dsac-t-nets": Row("dsac", DSAC_T_NETS, DSAC_T_NETS_NOTE),
+        },
     ),
+    # Seeds 0-4 of the dsac row are ablation-hopper's relu-2x256 runs (the same settings: the preset took that row's
+    # nets), archived under both names; dsac-t-nets holds the runs of the preset before
     "hopper": Protocol(
         **HOPPER,
+        rows={
+            "dsac": Row("dsac", note="DSAC, rl-zoo3 preset"),
+            "sac": SAC,
+            "tqc": TQC,
+            "dsac-t-nets": Row("dsac", DSAC_T_NETS, DSAC_T_NETS_NOTE),
+        },
+    ),
+    # The preset's nets were chosen on hopper's seeds: the same three rows on five other seeds
+    "hopper-heldout": Protocol(
+        **{**HOPPER, "seeds": tuple(range(5, 10))},
         rows={"dsac": Row("dsac", note="DSAC, rl-zoo3 preset"), "sac": SAC, "tqc": TQC},
     ),
-    # Where DSAC differs from SAC's and TQC's Hopper presets, each switched alone on DSAC's
+    # Where DSAC's Hopper preset differed from SAC's and TQC's, each switched alone on that preset (DSAC-T's nets)
     "ablation-hopper": Protocol(
         **HOPPER,
-        compare_with=(("hopper", "dsac"), ("hopper", "sac"), ("hopper", "tqc")),
+        compare_with=(("hopper", "dsac-t-nets"), ("hopper", "sac"), ("hopper", "tqc")),
         rows={
             "relu-2x256": Row(
                 "dsac",
                 {"policy_kwargs": "dict(net_arch=[256, 256], activation_fn=nn.ReLU)"},
-                "nets 3 x 256 GELU -> 2 x 256 ReLU (SAC's and TQC's)",
+                "nets 3 x 256 GELU -> 2 x 256 ReLU (SAC's and TQC's; the preset's since 2026-12-16)",
             ),
             "loss-2025": Row(
-                "dsac", {"critic_loss": "dsac-t-2025"}, "the July-2025 critic loss (Huber terms, clamped weight)"
+                "dsac",
+                {**DSAC_T_NETS, "critic_loss": "dsac-t-2025"},
+                "the July-2025 critic loss (Huber terms, clamped weight)",
             ),
         },
     ),
@@ -260,7 +284,9 @@ def point_status(folder: Path, protocol: str, row: str, seed: int) -> str:
     """Where one run stands: archived (and on which commit), finished in ``folder``, part-way (how far), or to do."""
     archived = archive_file(protocol, row, seed)
     if archived.is_file():
-        return f"finished (archived, commit {json.loads(archived.read_text())['commit']})"
+        record = json.loads(archived.read_text())
+        shared = f", the run of {record['archived_from']}" if "archived_from" in record else ""
+        return f"finished (archived, commit {record['commit']}{shared})"
     if has_final_model(folder, protocol, row, seed):
         return "finished (not archived yet: collect)"
     run = run_folder(folder, protocol, row, seed)

@@ -1,8 +1,8 @@
 # DSAC hyperparameters for rl-zoo3 (`python -m rl_zoo3.train --algo dsac --env <id>`).
 #
 # MuJoCo tasks without a paper result run the DSAC-T baseline with the DSAC defaults (DSAC-T's
-# networks and losses, SB3 SAC's update schedule: lr 3e-4, policy_delay 1) and the 1e4-step
-# warm-up of rl-zoo3's SAC and TQC presets. Humanoid and Swimmer carry the paper's
+# losses, SB3 SAC's update schedule: lr 3e-4, policy_delay 1) on SAC's 2 x 256 ReLU networks and
+# the 1e4-step warm-up of rl-zoo3's SAC and TQC presets. Humanoid and Swimmer carry the paper's
 # Table 2 set (5 x 256 GELU, buffer 5e5, batch 256, gamma 0.99, policy delay 2, tau 0.001,
 # reward scale 0.2, clip bound 10, 6 actor envs) with its best variant, the exponential
 # variance-adaptive controller, as a YAML callback. The other four variants of the paper are
@@ -14,11 +14,13 @@ Pendulum-v1:
   policy: 'MlpPolicy'
   learning_rate: !!float 1e-3
 
-# As rl-zoo3's SAC and TQC "mujoco-defaults"
+# As rl-zoo3's SAC and TQC "mujoco-defaults", with their networks: on Hopper-v4 DSAC-T's 3 x 256
+# GELU learned less at 100k steps (benchmarks/learning.py, protocols ablation-hopper and hopper)
 mujoco-defaults: &mujoco-defaults
   n_timesteps: !!float 1e6
   policy: 'MlpPolicy'
   learning_starts: 10000
+  policy_kwargs: "dict(net_arch=[256, 256], activation_fn=nn.ReLU)"
 
 # The paper's Table 2, with the DSAC-T reference's learning rates (Table 2 gives none) and its
 # tau_b = tau (the DSAC default tau_b=None)

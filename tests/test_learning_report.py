@@ -1,12 +1,16 @@
 """The learning benchmark's scoring: rliable's IQM and its bootstrap interval, and the run layout it reads."""
 
+import inspect
 import json
 import shutil
 
 import numpy as np
 import pytest
+import yaml
+from torch import nn
 
-from benchmarks.learning import PROTOCOLS, iqm_with_ci, points, run_folder, table_rows
+from benchmarks.learning import PROTOCOLS, ROOT, iqm_with_ci, points, run_folder, table_rows
+from sb3_dsac.dsac.policies import DEFAULT_NET_ARCH, DSACPolicy
 
 
 def write_run(folder, protocol, row, seed, results, finished=True):
@@ -52,7 +56,8 @@ def test_every_protocol_names_rows_the_report_can_find():
 
 def test_runs_are_ordered_seed_by_seed_in_their_own_folders(tmp_path):
     todo = points(["idp"], None, None)
-    assert todo[:3] == [("idp", "dsac", 0), ("idp", "sac", 0), ("idp", "tqc", 0)] and len(todo) == 15
+    rows = ["dsac", "sac", "tqc", "dsac-t-nets"]
+    assert todo[:4] == [("idp", row, 0) for row in rows] and todo[4] == ("idp", "dsac", 1) and len(todo) == 20
     folder = run_folder(tmp_path, "idp", "tqc", 3)
     assert folder == tmp_path / "idp" / "InvertedDoublePendulum-v4" / "tqc" / "seed3" / "tqc" / "InvertedDoublePendulum-v4_1"
 
@@ -158,3 +163,17 @@ def test_training_scores_average_the_episodes_of_the_final_window(tmp_path, monk
     shutil.rmtree(folder)
     assert learning.training_scores(folder, "hopper", "sac")[0] == pytest.approx([(9 * 700 + 300) / 10])
     assert "| sac | 660 [660, 660] | 10-10 | 1 |" in learning.training_table(folder, "hopper")
+
+
+def test_the_hopper_rows_that_share_runs_have_the_same_settings():
+    # hopper's dsac row (seeds 0-4) is archived from ablation-hopper's relu-2x256 runs: the preset must be that row;
+    # dsac-t-nets (the runs of the preset before) and loss-2025 must have DSAC's class-default nets
+    presets = yaml.safe_load((ROOT / "hyperparams" / "dsac.yml").read_text())
+    for env in ("Hopper-v4", "InvertedDoublePendulum-v4"):
+        assert {**presets[env], **PROTOCOLS["ablation-hopper"].rows["relu-2x256"].params} == presets[env]
+    t_nets = PROTOCOLS["hopper"].rows["dsac-t-nets"].params
+    assert eval(t_nets["policy_kwargs"], {"nn": nn}) == dict(
+        net_arch=DEFAULT_NET_ARCH, activation_fn=inspect.signature(DSACPolicy).parameters["activation_fn"].default
+    )
+    assert PROTOCOLS["idp"].rows["dsac-t-nets"].params == t_nets
+    assert PROTOCOLS["ablation-hopper"].rows["loss-2025"].params["policy_kwargs"] == t_nets["policy_kwargs"]
