@@ -520,7 +520,7 @@ def report(folder: Path, protocol: str, output: Path) -> str:
     lines = [f"### {protocol}: {spec.env}, {spec.n_timesteps:,} steps, seeds {list(spec.seeds)}", ""]
     if not any(is_finished(folder, source, row, seed) for source, row, _ in table_rows(protocol) for seed in spec.seeds):
         rows = ", ".join(row for _, row, _ in table_rows(protocol))
-        return "\n".join([*lines, f"Not started yet (rows: {rows}).", ""]) + "\n"
+        return "\n".join([*lines, f"No run finished yet (rows: {rows}; `list` says where each stands).", ""]) + "\n"
     window, first_of_window = spec.final_window, spec.final_window_start
     columns = [f"{b:,} steps" for b in spec.budgets]
     columns += [f"mean of {first_of_window:,}-{spec.n_timesteps:,}"] if window > 1 else []
