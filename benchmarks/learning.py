@@ -83,6 +83,10 @@ class Protocol:
 
 
 SAC = Row("sac", note="SB3 SAC, rl-zoo3 preset")
+#: DSAC-T's networks (DSAC's class default); the MuJoCo preset had them until ablation-hopper measured SAC's
+DSAC_T_NETS: dict[str, Any] = dict(policy_kwargs="dict(net_arch=[256, 256, 256], activation_fn=nn.GELU)")
+DSAC_T_NETS_NOTE = "DSAC with DSAC-T's 3 x 256 GELU nets (the MuJoCo preset's until 2026-12-16)"
+
 #: DSAC's Pendulum preset as it was before the learning-speed fix, every suspect pinned
 BEFORE: dict[str, Any] = dict(
     learning_rate=1e-3,
@@ -90,7 +94,7 @@ BEFORE: dict[str, Any] = dict(
     ent_coef_learning_rate=3e-4,
     policy_delay=2,
     learning_starts=100,
-    policy_kwargs="dict(net_arch=[256, 256, 256], activation_fn=nn.GELU)",
+    **DSAC_T_NETS,
 )
 TQC = Row("tqc", note="sb3-contrib TQC, rl-zoo3 preset")
 
@@ -101,10 +105,6 @@ PENDULUM: dict[str, Any] = dict(env="Pendulum-v1", n_timesteps=10_000, seeds=tup
 EXP_ADAPTIVE: dict[str, Any] = dict(
     kind="exponential_adaptive", beta=1.0, initial_alpha=0.2, variance_source="critic_loss", variance_scale="relative"
 )
-
-#: DSAC-T's networks (DSAC's class default); the MuJoCo preset had them until ablation-hopper measured SAC's
-DSAC_T_NETS: dict[str, Any] = dict(policy_kwargs="dict(net_arch=[256, 256, 256], activation_fn=nn.GELU)")
-DSAC_T_NETS_NOTE = "DSAC with DSAC-T's 3 x 256 GELU nets (the MuJoCo preset's until 2026-12-16)"
 
 #: Hopper-v4's env, budget, seeds, cadence and budgets: shared by its learning benchmark and its ablation
 HOPPER: dict[str, Any] = dict(
