@@ -14,8 +14,9 @@ Pendulum-v1:
   policy: 'MlpPolicy'
   learning_rate: !!float 1e-3
 
-# As rl-zoo3's SAC and TQC "mujoco-defaults", with their networks: on Hopper-v4 DSAC-T's 3 x 256
-# GELU learned less at 100k steps (benchmarks/learning.py, protocols ablation-hopper and hopper)
+# As rl-zoo3's SAC and TQC "mujoco-defaults", with their networks: on Hopper-v4 (5 seeds) DSAC-T's
+# 3 x 256 GELU learned less at 100k steps (benchmarks/learning.py, protocols ablation-hopper and
+# hopper); measured on Hopper and InvertedDoublePendulum only
 mujoco-defaults: &mujoco-defaults
   n_timesteps: !!float 1e6
   policy: 'MlpPolicy'

@@ -166,11 +166,15 @@ def test_training_scores_average_the_episodes_of_the_final_window(tmp_path, monk
 
 
 def test_the_hopper_rows_that_share_runs_have_the_same_settings():
-    # hopper's dsac row (seeds 0-4) is archived from ablation-hopper's relu-2x256 runs: the preset must be that row;
-    # dsac-t-nets (the runs of the preset before) and loss-2025 must have DSAC's class-default nets
+    # hopper's dsac row (seeds 0-4) is archived from ablation-hopper's relu-2x256 runs, which ran (143f689) on the
+    # MuJoCo preset below with that row's override: today's preset must be exactly that, and the row add nothing
+    mujoco_defaults_then = {"n_timesteps": 1e6, "policy": "MlpPolicy", "learning_starts": 10000}
     presets = yaml.safe_load((ROOT / "hyperparams" / "dsac.yml").read_text())
+    relu = PROTOCOLS["ablation-hopper"].rows["relu-2x256"].params
     for env in ("Hopper-v4", "InvertedDoublePendulum-v4"):
-        assert {**presets[env], **PROTOCOLS["ablation-hopper"].rows["relu-2x256"].params} == presets[env]
+        assert presets[env] == {**mujoco_defaults_then, **relu}
+    assert PROTOCOLS["hopper"].rows["dsac"].params == {}
+    # dsac-t-nets (the runs of the preset then) and loss-2025 (run then) have DSAC's class-default nets
     t_nets = PROTOCOLS["hopper"].rows["dsac-t-nets"].params
     assert eval(t_nets["policy_kwargs"], {"nn": nn}) == dict(
         net_arch=DEFAULT_NET_ARCH, activation_fn=inspect.signature(DSACPolicy).parameters["activation_fn"].default
