@@ -85,7 +85,6 @@ class Protocol:
 SAC = Row("sac", note="SB3 SAC, rl-zoo3 preset")
 #: DSAC-T's networks (DSAC's class default); the MuJoCo preset had them until ablation-hopper measured SAC's
 DSAC_T_NETS: dict[str, Any] = dict(policy_kwargs="dict(net_arch=[256, 256, 256], activation_fn=nn.GELU)")
-DSAC_T_NETS_NOTE = "DSAC with DSAC-T's 3 x 256 GELU nets (the MuJoCo preset's until 2026-12-16)"
 
 #: DSAC's Pendulum preset as it was before the learning-speed fix, every suspect pinned
 BEFORE: dict[str, Any] = dict(
@@ -97,6 +96,13 @@ BEFORE: dict[str, Any] = dict(
     **DSAC_T_NETS,
 )
 TQC = Row("tqc", note="sb3-contrib TQC, rl-zoo3 preset")
+#: The MuJoCo tasks' learning benchmark: each algorithm with its rl-zoo3 preset
+MUJOCO_ROWS: dict[str, Row] = {"dsac": Row("dsac", note="DSAC, rl-zoo3 preset"), "sac": SAC, "tqc": TQC}
+#: ... and DSAC on the MuJoCo preset's nets before 2026-12-16, whose runs these rows keep
+WITH_DSAC_T_NETS: dict[str, Row] = {
+    **MUJOCO_ROWS,
+    "dsac-t-nets": Row("dsac", DSAC_T_NETS, "DSAC with DSAC-T's 3 x 256 GELU nets (the MuJoCo preset's until 2026-12-16)"),
+}
 
 #: Pendulum-v1's env, budget, seeds and evaluation cadence: shared by the protocols that show each other's rows
 PENDULUM: dict[str, Any] = dict(env="Pendulum-v1", n_timesteps=10_000, seeds=tuple(range(10)), eval_freq=1000, eval_episodes=5)
@@ -210,28 +216,15 @@ PROTOCOLS: dict[str, Protocol] = {
         eval_episodes=10,
         budgets=(20_000, 30_000, 50_000),
         final_window=3,
-        rows={
-            "dsac": Row("dsac", note="DSAC, rl-zoo3 preset"),
-            "sac": SAC,
-            "tqc": TQC,
-            "dsac-t-nets": Row("dsac", DSAC_T_NETS, DSAC_T_NETS_NOTE),
-        },
+        rows=WITH_DSAC_T_NETS,
     ),
     # Seeds 0-4 of the dsac row are ablation-hopper's relu-2x256 runs (the same settings: the preset took that row's
     # nets), archived under both names; dsac-t-nets holds the runs of the preset before
-    "hopper": Protocol(
-        **HOPPER,
-        rows={
-            "dsac": Row("dsac", note="DSAC, rl-zoo3 preset"),
-            "sac": SAC,
-            "tqc": TQC,
-            "dsac-t-nets": Row("dsac", DSAC_T_NETS, DSAC_T_NETS_NOTE),
-        },
-    ),
+    "hopper": Protocol(**HOPPER, rows=WITH_DSAC_T_NETS),
     # The preset's nets were chosen on hopper's seeds: the same three rows on five other seeds
     "hopper-heldout": Protocol(
         **{**HOPPER, "seeds": tuple(range(5, 10))},
-        rows={"dsac": Row("dsac", note="DSAC, rl-zoo3 preset"), "sac": SAC, "tqc": TQC},
+        rows=MUJOCO_ROWS,
     ),
     # Where DSAC's Hopper preset differed from SAC's and TQC's, each switched alone on that preset (DSAC-T's nets)
     "ablation-hopper": Protocol(
