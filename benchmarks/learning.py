@@ -35,6 +35,7 @@ import os
 import subprocess
 import sys
 import zipfile
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -75,6 +76,9 @@ class Protocol:
     #: Also score each seed by the mean of its last this many evaluations (one evaluation of a few
     #: episodes swings a lot on MuJoCo tasks); 1: no such column
     final_window: int = 1
+    #: Protocols that run the same rows with the same settings on other seeds: the report adds a table of each row
+    #: with the seeds of all of them pooled
+    pooled_with: tuple[str, ...] = ()
 
     @property
     def final_window_start(self) -> int:
@@ -225,6 +229,7 @@ PROTOCOLS: dict[str, Protocol] = {
     "hopper-heldout": Protocol(
         **{**HOPPER, "seeds": tuple(range(5, 10))},
         rows=MUJOCO_ROWS,
+        pooled_with=("hopper",),
     ),
     # Where DSAC's Hopper preset differed from SAC's and TQC's, each switched alone on that preset (DSAC-T's nets)
     "ablation-hopper": Protocol(
@@ -542,6 +547,8 @@ def report(folder: Path, protocol: str, output: Path) -> str:
     lines += [median_table(folder, protocol), ""]
     if window > 1:
         lines += [training_table(folder, protocol), ""]
+    if spec.pooled_with:
+        lines += [pooled_table(folder, protocol), ""]
     plot_curves(folder, protocol, output / f"learning_{protocol}.png")
     lines.append(f"![{protocol}](learning_{protocol}.png)")
     return "\n".join(lines) + "\n"
@@ -579,6 +586,42 @@ def training_table(folder: Path, protocol: str) -> str:
         "Training episodes act with the stochastic policy's exploration noise; the seeds are those whose training"
         " episodes were kept (archived with the run, or in its folder)."
     )
+    return "\n".join(lines)
+
+
+def pooled_table(folder: Path, protocol: str) -> str:
+    """
+    IQM [95 % CI] of each row with its seeds pooled over ``protocol`` and its ``pooled_with`` protocols: at the final
+    budget, over the final window and in its training episodes; and how often a DSAC seed beats one of the row's at
+    the final budget (ties count half).
+    """
+    spec = PROTOCOLS[protocol]
+    sources = sorted((protocol, *spec.pooled_with), key=lambda source: min(PROTOCOLS[source].seeds))
+    end, first = spec.n_timesteps, spec.final_window_start
+    measures: dict[str, Callable[[str, str], np.ndarray]] = {
+        f"{end:,} steps": lambda source, row: scores_at(folder, source, row, end),
+        f"mean of {first:,}-{end:,}": lambda source, row: final_scores(folder, source, row),
+        f"training episodes ending in ({first:,}, {end:,}]": lambda source, row: training_scores(folder, source, row)[0],
+    }
+    pooled = {
+        row: [np.concatenate([measure(source, row) for source in sources]) for measure in measures.values()]
+        for row in spec.rows
+    }
+    lines = [
+        f"Pooled over {' and '.join(f'`{source}`' for source in sources)} (same rows and settings, seeds "
+        f"{sorted(seed for source in sources for seed in PROTOCOLS[source].seeds)}):",
+        "",
+        "| row | " + " | ".join(measures) + f" | P(a dsac seed beats one of the row's) at {end:,} | seeds |",
+        "|" + "---|" * (len(measures) + 3),
+    ]
+    dsac = pooled["dsac"][0] if "dsac" in pooled else np.array([])
+    for row, scores in pooled.items():
+        if not len(scores[0]):
+            continue
+        cells = ["{:.0f} [{:.0f}, {:.0f}]".format(*iqm_with_ci(x)) if len(x) else "-" for x in scores]
+        wins = (dsac[:, None] > scores[0][None, :]).mean() + 0.5 * (dsac[:, None] == scores[0][None, :]).mean()
+        cells.append("-" if row == "dsac" or not len(dsac) else f"{wins:.2f}")
+        lines.append(f"| {row} | " + " | ".join(cells) + f" | {len(scores[0])} |")
     return "\n".join(lines)
 
 

@@ -52,6 +52,10 @@ def test_every_protocol_names_rows_the_report_can_find():
             assert row in PROTOCOLS[source].rows and PROTOCOLS[source].env == spec.env
             assert line.algo in ("dsac", "sac", "tqc")
         assert max(spec.budgets) == spec.n_timesteps and all(b % spec.eval_freq == 0 for b in spec.budgets)
+        for other in spec.pooled_with:
+            assert all(PROTOCOLS[other].rows.get(row) == line for row, line in spec.rows.items())
+            assert PROTOCOLS[other].env == spec.env and PROTOCOLS[other].n_timesteps == spec.n_timesteps
+            assert not set(spec.seeds) & set(PROTOCOLS[other].seeds)
 
 
 def test_runs_are_ordered_seed_by_seed_in_their_own_folders(tmp_path):
@@ -181,3 +185,27 @@ def test_the_hopper_rows_that_share_runs_have_the_same_settings():
     )
     assert PROTOCOLS["idp"].rows["dsac-t-nets"].params == t_nets
     assert PROTOCOLS["ablation-hopper"].rows["loss-2025"].params["policy_kwargs"] == t_nets["policy_kwargs"]
+
+
+def test_the_pooled_table_scores_each_row_over_the_seeds_of_both_protocols(tmp_path, monkeypatch):
+    import benchmarks.learning as learning
+
+    monkeypatch.setattr(learning, "ARCHIVE", tmp_path / "archive")
+    folder = tmp_path / "logs"
+    finals = {("hopper", 0): (800.0, 300.0), ("hopper", 1): (1200.0, 900.0), ("hopper-heldout", 5): (400.0, 1000.0)}
+    for (protocol, seed), (dsac, sac) in finals.items():
+        for row, last in (("dsac", dsac), ("sac", sac)):
+            write_run(folder, protocol, row, seed, np.full((20, 1), last))
+    assert PROTOCOLS["hopper-heldout"].pooled_with == ("hopper",)
+    lines = learning.pooled_table(folder, "hopper-heldout").splitlines()
+    assert "seeds [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]" in lines[0]
+    dsac, sac = (np.array([finals[key][i] for key in finals]) for i in (0, 1))
+    by_row = {line.split(" | ")[0][2:]: line.split(" | ")[1:] for line in lines[4:]}
+    assert set(by_row) == {"dsac", "sac"}  # tqc has no run
+    assert by_row["dsac"][0] == "{:.0f} [{:.0f}, {:.0f}]".format(*iqm_with_ci(dsac))
+    assert by_row["sac"][0] == "{:.0f} [{:.0f}, {:.0f}]".format(*iqm_with_ci(sac))
+    # of the 9 pairs: 800 beats sac's 300; 1200 beats 300, 900 and 1000; 400 beats 300
+    assert by_row["sac"][3] == f"{(1 + 3 + 1) / 9:.2f}"
+    assert by_row["dsac"][3] == "-" and by_row["sac"][4] == "3 |"
+    assert "| P(a dsac seed beats one of the row's) at 100,000 | seeds |" in lines[2]
+    assert lines[4:] and "Pooled over" in learning.report(folder, "hopper-heldout", tmp_path / "out")
