@@ -512,6 +512,18 @@ def iqm_with_ci(scores: np.ndarray, reps: int = 5000, seed: int = 0) -> tuple[fl
     return float(iqm(runs)[0]), float(interval[0, 0]), float(interval[1, 0])
 
 
+def iqm_cell(scores: np.ndarray) -> str:
+    """A report's cell: ``IQM [low, high]`` of :func:`iqm_with_ci`, ``-`` without scores."""
+    return "{:.0f} [{:.0f}, {:.0f}]".format(*iqm_with_ci(scores)) if len(scores) else "-"
+
+
+def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
+    """rliable's P(a run of ``x`` beats a run of ``y``) over the runs of one task (Mann-Whitney U; ties count half)."""
+    from rliable import metrics
+
+    return float(metrics.probability_of_improvement(x.reshape(-1, 1), y.reshape(-1, 1)))
+
+
 def report(folder: Path, protocol: str, output: Path) -> str:
     """Markdown tables (IQM [95 % CI], median, min, seeds) and the sample-efficiency figure of one protocol."""
     spec = PROTOCOLS[protocol]
@@ -530,11 +542,7 @@ def report(folder: Path, protocol: str, output: Path) -> str:
         per_column += [final_scores(folder, source, row)] if window > 1 else []
         for scores in per_column:
             done = max(done, len(scores))
-            if len(scores) == 0:
-                cells.append("-")
-                continue
-            iqm, low, high = iqm_with_ci(scores)
-            cells.append(f"{iqm:.0f} [{low:.0f}, {high:.0f}]")
+            cells.append(iqm_cell(scores))
         if done:
             lines.append(f"| {row_label(protocol, source, row)} | {line.note} | " + " | ".join(cells) + f" | {done} |")
     lines += ["", "Each cell: IQM of the seeds' deterministic evaluation return [95 % stratified-bootstrap CI] (rliable)."]
@@ -578,8 +586,7 @@ def training_table(folder: Path, protocol: str) -> str:
     for source, row, _ in table_rows(protocol):
         scores, counts = training_scores(folder, source, row)
         if len(scores):
-            iqm, low, high = iqm_with_ci(scores)
-            cells = [row_label(protocol, source, row), f"{iqm:.0f} [{low:.0f}, {high:.0f}]", f"{counts.min()}-{counts.max()}"]
+            cells = [row_label(protocol, source, row), iqm_cell(scores), f"{counts.min()}-{counts.max()}"]
             lines.append("| " + " | ".join(cells) + f" | {len(scores)} |")
     lines.append("")
     lines.append(
@@ -593,7 +600,7 @@ def pooled_table(folder: Path, protocol: str) -> str:
     """
     IQM [95 % CI] of each row with its seeds pooled over ``protocol`` and its ``pooled_with`` protocols: at the final
     budget, over the final window and in its training episodes; and how often a DSAC seed beats one of the row's at
-    the final budget (ties count half).
+    the final budget (:func:`probability_of_improvement`).
     """
     spec = PROTOCOLS[protocol]
     sources = sorted((protocol, *spec.pooled_with), key=lambda source: min(PROTOCOLS[source].seeds))
@@ -614,14 +621,12 @@ def pooled_table(folder: Path, protocol: str) -> str:
         "| row | " + " | ".join(measures) + f" | P(a dsac seed beats one of the row's) at {end:,} | seeds |",
         "|" + "---|" * (len(measures) + 3),
     ]
-    dsac = pooled["dsac"][0] if "dsac" in pooled else np.array([])
+    dsac = pooled["dsac"][0]
     for row, scores in pooled.items():
         if not len(scores[0]):
             continue
-        cells = ["{:.0f} [{:.0f}, {:.0f}]".format(*iqm_with_ci(x)) if len(x) else "-" for x in scores]
-        wins = (dsac[:, None] > scores[0][None, :]).mean() + 0.5 * (dsac[:, None] == scores[0][None, :]).mean()
-        cells.append("-" if row == "dsac" or not len(dsac) else f"{wins:.2f}")
-        lines.append(f"| {row} | " + " | ".join(cells) + f" | {len(scores[0])} |")
+        beats = "-" if row == "dsac" or not len(dsac) else f"{probability_of_improvement(dsac, scores[0]):.2f}"
+        lines.append(f"| {row} | " + " | ".join(map(iqm_cell, scores)) + f" | {beats} | {len(scores[0])} |")
     return "\n".join(lines)
 
 

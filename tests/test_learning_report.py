@@ -52,6 +52,7 @@ def test_every_protocol_names_rows_the_report_can_find():
             assert row in PROTOCOLS[source].rows and PROTOCOLS[source].env == spec.env
             assert line.algo in ("dsac", "sac", "tqc")
         assert max(spec.budgets) == spec.n_timesteps and all(b % spec.eval_freq == 0 for b in spec.budgets)
+        assert not spec.pooled_with or "dsac" in spec.rows  # the pooled table compares each row with dsac
         for other in spec.pooled_with:
             assert all(PROTOCOLS[other].rows.get(row) == line for row, line in spec.rows.items())
             assert PROTOCOLS[other].env == spec.env and PROTOCOLS[other].n_timesteps == spec.n_timesteps
