@@ -58,6 +58,8 @@ class Row:
     params: dict[str, Any] = field(default_factory=dict)
     #: What the row changes, for the report
     note: str = ""
+    #: A preset file of ``benchmarks/hyperparams/`` that replaces the algorithm's own (empty: the algorithm's)
+    conf: str = ""
 
 
 @dataclass(frozen=True)
@@ -126,6 +128,15 @@ HOPPER: dict[str, Any] = dict(
     budgets=(50_000, 75_000, 100_000),
     final_window=3,
 )
+
+#: The paper's Table 2 preset of ``hyperparams/dsac.yml`` (6 envs, one update per rollout step of all six) as shipped,
+#: with its exponential variance-adaptive controller, and the DSAC-T baseline (the same preset, no controller)
+PAPER_ROWS: dict[str, Row] = {
+    "dsac-t": Row("dsac", dict(callback=None), "DSAC-T baseline: the Table 2 preset without its controller (auto alpha)"),
+    "exp-adaptive": Row("dsac", note="the Table 2 preset as shipped: exponential variance-adaptive alpha"),
+}
+#: The paper protocols' evaluation and checkpoint cadence (env steps; with 6 envs each lands within 6 steps of these)
+PAPER_CADENCE: dict[str, Any] = dict(eval_freq=25_000, eval_episodes=10, final_window=3, seeds=tuple(range(4)))
 
 PROTOCOLS: dict[str, Protocol] = {
     # Issue: "each factor switched alone", against the DSAC settings before the fix
@@ -248,6 +259,35 @@ PROTOCOLS: dict[str, Protocol] = {
             ),
         },
     ),
+    # Issue 26, item 1. Cost: 78 ms per rollout step of 6 envs on a slow day, 83 334 steps: ~1.8 CPU hours a run,
+    # ~14.5 for the protocol (8 runs)
+    "paper-humanoid": Protocol(
+        env="Humanoid-v4", n_timesteps=500_000, budgets=(100_000, 250_000, 500_000), rows=PAPER_ROWS, **PAPER_CADENCE
+    ),
+    # Issue 26, item 2. Cost: 47 ms per rollout step of 6 envs, 166 667 steps: ~2.2 CPU hours a run, ~17.4 in all
+    "paper-swimmer": Protocol(
+        env="Swimmer-v4", n_timesteps=1_000_000, budgets=(250_000, 500_000, 1_000_000), rows=PAPER_ROWS, **PAPER_CADENCE
+    ),
+    # Issue 26, item 3: the used-by line at one update per env step. Cost at 63 (DSAC), 48 (SAC) and 66 (TQC) ms per
+    # step: ~4.4, 3.3 and 4.6 CPU hours a run, ~37 for the protocol (9 runs)
+    "humanoid": Protocol(
+        env="Humanoid-v4",
+        n_timesteps=250_000,
+        seeds=tuple(range(3)),
+        eval_freq=25_000,
+        eval_episodes=10,
+        budgets=(100_000, 175_000, 250_000),
+        final_window=3,
+        rows={
+            "dsac": Row(
+                "dsac",
+                note='DSAC("MlpPolicy", "Humanoid-v4"): the class defaults, learning_starts 10 000',
+                conf="dsac_class_defaults.yml",
+            ),
+            "sac": SAC,
+            "tqc": TQC,
+        },
+    ),
 }
 
 
@@ -349,6 +389,11 @@ def archive_run(folder: Path, protocol: str, row: str, seed: int, commit: str) -
         timesteps=data["timesteps"].tolist(), results=data["results"].tolist(), ep_lengths=data["ep_lengths"].tolist(),
     )  # fmt: skip
     episodes = monitor_episodes(run, PROTOCOLS[protocol].n_timesteps, PROTOCOLS[protocol].checkpoint_freq)
+    if (run / "trace.json").is_file():
+        # grid_point's trace: alpha, V and CPU seconds over the run, and every env's training episodes
+        trace = json.loads((run / "trace.json").read_text())
+        episodes = trace.pop("train_episodes")
+        record["trace"] = trace["records"]
     if episodes is not None:
         record["train_episodes"] = episodes
     path = archive_file(protocol, row, seed)
@@ -378,8 +423,11 @@ def add_training_episodes(folder: Path, protocol: str, row: str, seed: int) -> b
     return True
 
 
-def config_file(algo: str, env_id: str) -> str | None:
-    """Our YAML for an env rl-zoo3's own preset file lacks, else None (the algorithm's own file)."""
+def config_file(line: Row, env_id: str) -> str | None:
+    """The row's own preset file, or ours for an env rl-zoo3's own preset file lacks, else None (the algorithm's own)."""
+    if line.conf:
+        return str(EXTRA_CONFIGS / line.conf)
+    algo = line.algo
     extra = EXTRA_CONFIGS / f"{algo}.yml"
     if algo != "dsac" and extra.is_file() and f"\n{env_id}:" in "\n" + extra.read_text():
         return str(extra)
@@ -396,7 +444,7 @@ def point_command(folder: Path, protocol: str, row: str, seed: int) -> list[str]
         "--eval-episodes", str(spec.eval_episodes), "--checkpoint-freq", str(spec.checkpoint_freq),
         "--hyperparams-json", json.dumps(line.params),
     ]  # fmt: skip
-    conf = config_file(line.algo, spec.env)
+    conf = config_file(line, spec.env)
     return command + (["-conf", conf] if conf else [])
 
 

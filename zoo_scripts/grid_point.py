@@ -9,12 +9,19 @@ Every ``--checkpoint-freq`` env steps the model (with its controller state), the
 and the evaluations so far are saved in ``checkpoint/``; a rerun loads them and continues with
 ``reset_num_timesteps=False``, appending to the same monitor CSV, ``evaluations.npz`` and
 tensorboard run.
+
+Every ``--trace-freq`` env steps the run also appends to its trace (``trace.json``, saved with each
+checkpoint and at the end): the env step, the CPU seconds the run has taken to get there (the
+processes before a resume count up to their checkpoint), alpha, and with an alpha controller its
+epoch, ``V`` and whether ``V`` was in the band; and every training episode's end step and return.
 """
 
 import argparse
 import json
 import os
+import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -23,15 +30,76 @@ from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from zoo_scripts.grid import VARIANTS, run_dir
 
 
+class RunTrace(BaseCallback):
+    """
+    The run's cost, temperature and training episodes over env steps.
+
+    ``records``: one every ``trace_freq`` env steps, at the end of a rollout (``step``, ``cpu_seconds``,
+    ``alpha``; with an alpha controller also its ``epoch``, ``V`` and ``in_band``). ``train_episodes``:
+    the env step at which each training episode ended and its return (Monitor's, unscaled), from every
+    env. ``saved`` is the trace of the processes before (up to their checkpoint); CPU seconds continue
+    from its last record.
+    """
+
+    def __init__(self, trace_freq: int, saved: dict[str, Any] | None = None):
+        super().__init__()
+        saved = saved or {}
+        self.trace_freq = trace_freq
+        self.records: list[dict[str, Any]] = list(saved.get("records", []))
+        episodes = saved.get("train_episodes", {})
+        self.end_steps: list[int] = list(episodes.get("end_step", []))
+        self.returns: list[float] = list(episodes.get("returns", []))
+        self.cpu_before = self.records[-1]["cpu_seconds"] if self.records else 0.0
+        self.cpu_start = time.process_time()
+
+    def _on_step(self) -> bool:
+        for info in self.locals.get("infos", ()):
+            if "episode" in info:
+                self.end_steps.append(int(self.num_timesteps))
+                self.returns.append(round(float(info["episode"]["r"]), 3))
+        return True
+
+    def _on_rollout_end(self) -> None:
+        last = self.records[-1]["step"] if self.records else 0
+        if self.num_timesteps // self.trace_freq > last // self.trace_freq:
+            self.records.append(self.record())
+
+    def cpu_seconds(self) -> float:
+        return round(self.cpu_before + time.process_time() - self.cpu_start, 2)
+
+    def record(self) -> dict[str, Any]:
+        from sb3_dsac.callbacks.target import alpha_target
+
+        target = alpha_target(self.model)
+        record: dict[str, Any] = dict(step=self.num_timesteps, cpu_seconds=self.cpu_seconds(), alpha=target.alpha)
+        state = target.controller_state
+        if isinstance(state, dict) and state.get("epoch"):
+            config = state["config"]
+            variance = float(state["variance"])
+            in_band = config.get("v_low", -np.inf) <= variance <= config.get("v_high", np.inf)
+            record.update(epoch=int(state["epoch"]), V=variance, in_band=bool(in_band))
+        return record
+
+    def save(self, path: Path) -> None:
+        """Write the trace, with a record of this step (its CPU seconds) last, atomically."""
+        records = self.records
+        if not records or records[-1]["step"] != self.num_timesteps:
+            records = [*records, self.record()]
+        trace = dict(records=records, train_episodes=dict(end_step=self.end_steps, returns=self.returns))
+        path.with_suffix(".tmp").write_text(json.dumps(trace) + "\n")
+        os.replace(path.with_suffix(".tmp"), path)
+
+
 class ExactCheckpoint(BaseCallback):
     """
     Saves model and replay buffer every ``save_freq`` env steps, atomically, at the start of a
     rollout: after the previous ``train()``, so a resumed run repeats no update and skips none.
+    The run's trace goes with them.
     """
 
-    def __init__(self, folder: Path, save_freq: int):
+    def __init__(self, folder: Path, save_freq: int, trace: RunTrace):
         super().__init__()
-        self.folder, self.save_freq, self.last = folder, save_freq, 0
+        self.folder, self.save_freq, self.last, self.trace = folder, save_freq, 0, trace
 
     def _on_step(self) -> bool:
         return True
@@ -45,6 +113,7 @@ class ExactCheckpoint(BaseCallback):
         self.folder.mkdir(parents=True, exist_ok=True)
         self.model.save(self.folder / "model_tmp.zip")
         self.model.save_replay_buffer(self.folder / "buffer_tmp.pkl")
+        self.trace.save(self.folder / "trace.json")
         os.replace(self.folder / "buffer_tmp.pkl", self.folder / "replay_buffer.pkl")
         os.replace(self.folder / "model_tmp.zip", self.folder / "model.zip")  # last: marks a complete checkpoint
 
@@ -62,6 +131,7 @@ def main() -> None:
     parser.add_argument("--eval-freq", type=int, default=10_000)
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--checkpoint-freq", type=int, default=50_000)
+    parser.add_argument("--trace-freq", type=int, default=1000, help="env steps between the trace's records")
     parser.add_argument("-params", "--params", nargs="*", default=[])
     args = parser.parse_args()
     th.set_num_threads(1)
@@ -116,11 +186,13 @@ def main() -> None:
             evaluation.evaluations_length = saved["ep_lengths"][keep].tolist()
         print(f"Resuming {args.env} {args.variant} seed {args.seed} at {model.num_timesteps} steps", flush=True)
     remaining = args.n_timesteps - model.num_timesteps
-    saver = ExactCheckpoint(checkpoint, args.checkpoint_freq)
+    saved_trace = checkpoint / "trace.json"
+    trace = RunTrace(args.trace_freq, json.loads(saved_trace.read_text()) if resuming and saved_trace.is_file() else None)
+    saver = ExactCheckpoint(checkpoint, args.checkpoint_freq, trace)
     saver.last = model.num_timesteps
-    model.learn(
-        remaining, callback=[*manager.callbacks, saver], reset_num_timesteps=not resuming, tb_log_name=spec["algo"].upper()
-    )
+    callbacks = [*manager.callbacks, trace, saver]
+    model.learn(remaining, callback=callbacks, reset_num_timesteps=not resuming, tb_log_name=spec["algo"].upper())
+    trace.save(save_path / "trace.json")
     manager.save_trained_model(model)
 
 
