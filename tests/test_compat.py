@@ -44,3 +44,40 @@ def test_a_controller_resumes_from_a_version_0_1_0_file(tmp_path):
     with th.no_grad():
         obs, act = th.as_tensor(OBS), th.zeros(2, 1)
         assert th.equal(loaded.critic(obs, act), model.critic(obs, act))
+
+
+# Files of the main branch at e636a5d, before the dual update's switch became a plain attribute
+# and the controllers' state a dataclass: the flag was the tensor ``temperature.frozen_flag``
+MAIN = "e636a5d"
+EXPECTED_MAIN = json.loads((DATA / f"dsac-{MAIN}-expected.json").read_text())
+
+
+@pytest.mark.parametrize("kind", ["gaussian", "quantile"])
+def test_a_model_saved_by_main_at_e636a5d_loads_with_its_state(kind):
+    expected = EXPECTED_MAIN[kind]
+    model = DSAC.load(DATA / f"dsac-{MAIN}-{kind}.zip")
+    actions, _ = model.predict(OBS, deterministic=True)
+    np.testing.assert_allclose(actions, expected["actions"], rtol=1e-6)
+    assert model.ent_coef_value == pytest.approx(expected["ent_coef"], rel=1e-6)
+    assert model.temperature.frozen is expected["frozen"] and model.learns_ent_coef is not expected["frozen"]
+    assert model.return_std_bar.tolist() == pytest.approx(expected["std_bar"])
+    assert model._n_updates == expected["n_updates"]
+    assert model.ent_coef_optimizer.param_groups[0]["params"][0] is model.log_ent_coef
+
+
+def test_a_controller_resumes_from_a_file_of_main_at_e636a5d(tmp_path):
+    expected = EXPECTED_MAIN["gaussian"]
+    model = DSAC.load(DATA / f"dsac-{MAIN}-gaussian.zip", env=make_vec_env("Pendulum-v1"))
+    assert model.alpha_controller_state["epoch"] == expected["epoch"]
+    assert len(model.alpha_controller_state["signal"]) == expected["signal_length"]
+    controller = ExponentialAdaptiveAlpha(
+        variance_source="reward", epoch_length=50, initial_alpha=0.3, variance_scale="absolute"
+    )
+    model.learn(100, callback=controller, reset_num_timesteps=False)
+    # The same kind resumes: its epochs continue from the saved ones, alpha from the saved alpha
+    assert controller.state["epoch"] == expected["epoch"] + 2
+    assert len(controller.state["signal"]) == expected["signal_length"] + 100
+    model.save(tmp_path / "again.zip")
+    loaded = DSAC.load(tmp_path / "again.zip")
+    assert loaded.ent_coef_value == pytest.approx(model.ent_coef_value) and loaded.temperature.frozen
+    assert loaded.alpha_controller_state["epoch"] == expected["epoch"] + 2
