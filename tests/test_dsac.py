@@ -1,17 +1,23 @@
 """DSAC as an SB3 algorithm: the update, its state, saving, vectorised envs, learning."""
 
 import math
+from collections.abc import Callable
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from sb3_dsac import DSAC
+from sb3_dsac.common.entropy import ENTROPY_UNITS, log_prob_shift
 
 
 def small_dsac(env="Pendulum-v1", **kwargs) -> DSAC:
@@ -244,6 +250,7 @@ BAD_ARGUMENTS = [
     (dict(ent_coef="auto_-1"), "ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>'"),
     (dict(ent_coef=0.0), "ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>'"),
     (dict(target_entropy="high"), r"target_entropy must be one of \('auto', 'reference'\) or a float"),
+    (dict(entropy_units="nats"), r"entropy_units must be one of \('squashed', 'env'\)"),
     (dict(ent_coef_learning_rate=0), r"ent_coef_learning_rate must be None \(= learning_rate\) or a float > 0"),
     (dict(tau=-0.1), r"tau must be in \[0, 1\]"),
     (dict(tau=1.5), r"tau must be in \[0, 1\]"),
@@ -355,3 +362,148 @@ def test_the_dual_step_equals_sb3_sacs_backpropagated_one():
         assert loss.item() == pytest.approx(expected.item(), rel=1e-6)
         assert ours.log_ent_coef.item() == pytest.approx(log_alpha.item(), rel=1e-6)
     assert ours.log_ent_coef.requires_grad and ours.log_ent_coef.grad is not None
+
+
+class LearningRateRecorder(BaseCallback):
+    """After each ``train()``: the progress it ran at, and the learning rates of alpha's and the actor's optimisers."""
+
+    def __init__(self):
+        super().__init__()
+        self.rows: list[tuple[float, float, float]] = []
+        self._progress: float | None = None
+
+    def _on_rollout_end(self) -> None:  # right before train(): the progress it will read
+        self._progress = self.model._current_progress_remaining
+
+    def _on_step(self) -> bool:
+        if self._progress is not None and self.model._n_updates > 0:
+            lrs = [self.model.ent_coef_optimizer.param_groups[0]["lr"], self.model.actor.optimizer.param_groups[0]["lr"]]
+            self.rows.append((self._progress, *lrs))
+            self._progress = None
+        return True
+
+
+def linear_schedule(start: float) -> Callable[[float], float]:
+    """rl-zoo3's ``lin_<start>``: the learning rate falls linearly to 0 over the run."""
+    return lambda progress_remaining: progress_remaining * start
+
+
+@pytest.mark.parametrize("ent_coef_learning_rate", [None, 5e-4])
+def test_the_alpha_optimiser_follows_the_learning_rate_schedule_unless_given_a_float(ent_coef_learning_rate):
+    model = small_dsac(learning_rate=linear_schedule(1e-3), ent_coef_learning_rate=ent_coef_learning_rate)
+    recorder = LearningRateRecorder()
+    model.learn(300, callback=recorder)
+    progress, alpha_lr, actor_lr = np.array(recorder.rows).T
+    assert len(progress) == 300 - 64 - 1 and progress.max() > 0.75 and progress.min() < 0.01
+    np.testing.assert_allclose(actor_lr, 1e-3 * progress, rtol=1e-12)
+    expected = 1e-3 * progress if ent_coef_learning_rate is None else np.full_like(progress, 5e-4)
+    np.testing.assert_allclose(alpha_lr, expected, rtol=1e-12)
+    logged = model.logger.name_to_value
+    assert logged["train/ent_coef_learning_rate"] == model.ent_coef_optimizer.param_groups[0]["lr"]
+    assert logged["train/learning_rate"] == model.actor.optimizer.param_groups[0]["lr"]
+    if ent_coef_learning_rate is None:  # SB3 SAC's alpha optimiser on the same schedule ends at the same rate
+        sac = SAC("MlpPolicy", "Pendulum-v1", learning_rate=linear_schedule(1e-3), learning_starts=64, batch_size=32,
+                  policy_kwargs=dict(net_arch=[32, 32]), seed=0)  # fmt: skip
+        sac.learn(300)
+        assert sac.ent_coef_optimizer.param_groups[0]["lr"] == model.ent_coef_optimizer.param_groups[0]["lr"]
+
+
+def twin_models(silent_logger, **kwargs) -> dict[str, DSAC]:
+    """The same model (weights, buffer) with ``entropy_units="squashed"`` and ``"env"``."""
+    models = {}
+    for units in ENTROPY_UNITS:
+        models[units] = small_dsac(entropy_units=units, **kwargs)
+        models[units].set_logger(silent_logger)
+        fill_constant_buffer(models[units], reward=0.5, done=False)
+    models["env"].set_parameters(models["squashed"].get_parameters())
+    return models
+
+
+def test_env_entropy_units_move_the_soft_td_target_by_alpha_times_the_log_half_widths(silent_logger):
+    # Pendulum's torque is bounded by +-2: log pi in its units is SB3's [-1, 1] one minus log 2
+    alpha, log_half_widths = 0.3, np.log(2.0)
+    models = twin_models(silent_logger, ent_coef=alpha)
+    assert models["env"]._log_prob_shift == pytest.approx(-log_half_widths)
+    rng = np.random.default_rng(0)
+    obs = th.as_tensor(rng.uniform(-1, 1, size=(32, 3)).astype(np.float32))
+    done = th.as_tensor(rng.integers(0, 2, size=(32, 1)).astype(np.float32))
+    batch = models["squashed"].replay_buffer.sample(32)._replace(next_observations=obs, dones=done)
+    targets = {}
+    for units, model in models.items():
+        th.manual_seed(1)
+        targets[units] = model._soft_td_target(batch, model.temperature.tensor())
+    assert th.equal(targets["env"][0], targets["squashed"][0])  # the same a' and target critics
+    entropy_env, entropy_squashed = targets["env"][1].entropy_term, targets["squashed"][1].entropy_term
+    th.testing.assert_close(entropy_env - entropy_squashed, th.full_like(entropy_env, -alpha * log_half_widths))
+    # y = r + gamma (1 - d) (next value - alpha log pi'): gamma * alpha * log 2 higher where not done, equal where done
+    next_value = targets["env"][0][..., 0].min(dim=1, keepdim=True).values
+    difference = targets["env"][1].of(next_value) - targets["squashed"][1].of(next_value)
+    th.testing.assert_close(difference, 0.99 * (1 - done) * alpha * log_half_widths)
+
+
+def test_env_entropy_units_move_the_actor_loss_by_alpha_times_the_log_half_widths(silent_logger):
+    # The reference order reads the critics before their step: both actor losses see the same critics
+    alpha, log_half_widths = 0.3, np.log(2.0)
+    losses = {}
+    for units, model in twin_models(silent_logger, ent_coef=alpha, update_order="reference").items():
+        th.manual_seed(1), np.random.seed(1)
+        model.train(gradient_steps=1, batch_size=32)
+        losses[units] = model.logger.name_to_value["train/actor_loss"]
+    assert losses["env"] - losses["squashed"] == pytest.approx(-alpha * log_half_widths, rel=1e-5)
+
+
+@pytest.mark.parametrize(("target_entropy", "env_target"), [("reference", -1.0), ("auto", -1.0 + np.log(2.0))])
+def test_env_entropy_units_give_the_dual_step_the_same_target_entropy_in_its_units(silent_logger, target_entropy, env_target):
+    models = twin_models(silent_logger, target_entropy=target_entropy)
+    assert models["env"].temperature.target_entropy == pytest.approx(env_target)
+    assert models["squashed"].temperature.target_entropy == pytest.approx(env_target - np.log(2.0))
+    for model in models.values():
+        th.manual_seed(1), np.random.seed(1)
+        model.train(gradient_steps=1, batch_size=32)
+    # The same policy entropy asked for in both units: the same dual step
+    assert models["env"].ent_coef_value == pytest.approx(models["squashed"].ent_coef_value, rel=1e-6)
+    assert models["env"].ent_coef_value != 1.0
+
+
+def test_humanoid_env_units_lower_the_entropy_bonus_by_15_6_alpha_per_step():
+    humanoid_actions = gym.spaces.Box(-0.4, 0.4, shape=(17,), dtype=np.float32)
+    assert log_prob_shift(humanoid_actions, "env") == pytest.approx(-17 * np.log(0.4)) == pytest.approx(15.58, abs=0.01)
+    assert log_prob_shift(humanoid_actions, "squashed") == 0.0
+
+
+def test_entropy_units_survive_save_load_and_older_files_load_with_sb3_units(tmp_path):
+    small_dsac(entropy_units="env").save(tmp_path / "model.zip")
+    loaded = DSAC.load(tmp_path / "model.zip")
+    assert loaded.entropy_units == "env" and loaded._log_prob_shift == pytest.approx(-np.log(2.0))
+    old = DSAC.load(Path(__file__).resolve().parent / "data" / "dsac-0.1.0-gaussian.zip")
+    assert old.entropy_units == "squashed" and old._log_prob_shift == 0.0
+    assert small_dsac().entropy_units == "squashed"
+
+
+def test_the_dual_update_switch_is_a_plain_saved_flag_and_learns_reads_no_tensor(tmp_path, monkeypatch):
+    model = small_dsac()
+    model.set_ent_coef(0.3)
+    model.save(tmp_path / "model.zip")
+    data, _, tensors = load_from_zip_file(tmp_path / "model.zip")
+    assert data["ent_coef_frozen"] is True and "temperature.frozen_flag" not in tensors
+    loaded = DSAC.load(tmp_path / "model.zip", device="cpu")
+    assert type(loaded.temperature.frozen) is bool and loaded.temperature.frozen
+    assert "ent_coef_frozen" not in loaded.__dict__  # held by the temperature only
+
+    def read_a_tensor(*_args):
+        raise AssertionError("learns read a tensor")
+
+    monkeypatch.setattr(th.Tensor, "__bool__", read_a_tensor)
+    monkeypatch.setattr(th.Tensor, "item", read_a_tensor)
+    assert loaded.learns_ent_coef is False
+    loaded.unfreeze_ent_coef()
+    assert loaded.learns_ent_coef is True
+
+
+def test_checking_the_arguments_sets_nothing():
+    model = small_dsac(critic_type="quantile", n_quantiles=5, risk="cvar_0.5", alpha_controller=dict(kind="linear_decay"))
+    before = dict(model.__dict__)
+    model._check_arguments()
+    assert model.__dict__.keys() == before.keys() and all(model.__dict__[k] is v for k, v in before.items())
+    # What the arguments build is built once, with the model: the controller learn() attaches included
+    assert model._make_alpha_controller() is model._make_alpha_controller()

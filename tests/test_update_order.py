@@ -66,11 +66,34 @@ def test_the_reference_order_steps_the_same_critics_and_its_actor_reads_them_bef
 
 def test_with_a_policy_delay_only_the_actor_updates_take_the_joint_step():
     sb3, reference = _pair(policy_delay=2)
-    sb3._n_updates = reference._n_updates = 0  # the first update is a critic-only one (1 % 2 != 0)
+    # A critic-only update in each order: SB3's first (its actor steps at 2, 4, ...), the reference's
+    # second (its actor steps at 1, 3, ...)
+    sb3._n_updates, reference._n_updates = 0, 1
     _train_once(sb3)
     _train_once(reference)
     for name in ("critic", "actor", "critic_target"):
         assert th.equal(_flat(getattr(reference, name)), _flat(getattr(sb3, name))), name
+
+
+@pytest.mark.parametrize(("update_order", "actor_updates"), [("sb3", [2, 4, 6]), ("reference", [1, 3, 5])])
+def test_which_updates_step_the_actor_with_a_policy_delay(silent_logger, update_order, actor_updates):
+    # dsac_v2.py steps the actor when iteration % delay_update == 0, its iteration counting from 0:
+    # its first update steps the actor. SB3's order keeps DSAC's _n_updates % policy_delay == 0.
+    model = DSAC("MlpPolicy", "Pendulum-v1", policy_delay=2, update_order=update_order, learning_starts=64, batch_size=32,
+                 policy_kwargs=dict(net_arch=[16]), seed=0)  # fmt: skip
+    model.set_logger(silent_logger)
+    model.learn(64)  # fills the buffer, no update yet
+    stepped = []
+    for update in range(1, 7):
+        actor, target, alpha = _flat(model.actor).clone(), _flat(model.critic_target).clone(), model.ent_coef_value
+        model.train(gradient_steps=1, batch_size=32)
+        assert model._n_updates == update
+        if not th.equal(actor, _flat(model.actor)):
+            stepped.append(update)
+            assert not th.equal(target, _flat(model.critic_target)) and model.ent_coef_value != alpha
+        else:
+            assert th.equal(target, _flat(model.critic_target)) and model.ent_coef_value == alpha
+    assert stepped == actor_updates
 
 
 @pytest.mark.parametrize("critic_type", ["gaussian", "quantile"])

@@ -8,9 +8,10 @@ return from there, with the entropy term as in the critic's target (from the nex
     G_t = sum_{k >= 0} gamma^k r_s(t+k) - alpha sum_{k >= 1} gamma^k log pi(a_{t+k} | s_{t+k})
           [+ gamma^{T-t} (Q(s_T, a_T) - alpha log pi(a_T | s_T)) if the episode was truncated at T]
 
-``r_s`` is the reward times the model's ``reward_scale`` (the critic's units). A truncated episode
-(time limit) is bootstrapped with the critic at its last state, as the target does; a terminated
-one is not. ``q_bias = Q - G``: positive means overestimation.
+``r_s`` is the reward times the model's ``reward_scale`` and ``log pi`` is in its ``entropy_units``
+(the critic's units). A truncated episode (time limit) is bootstrapped with the critic at its last
+state, as the target does; a terminated one is not. ``q_bias = Q - G``: positive means
+overestimation.
 
 The estimate ``Q`` is what each algorithm's actor maximises: DSAC the twin minimum of the means
 (risk-neutral), SB3 SAC the twin minimum, sb3-contrib TQC the mean of all quantiles.
@@ -112,19 +113,19 @@ class QBiasCallback(BaseCallback):
 
     def _episode_bias(self) -> np.ndarray:
         target = alpha_target(self.model)
-        gamma, alpha, scale = float(self.model.gamma), target.alpha, target.reward_scale
+        gamma, alpha, scale, shift = float(self.model.gamma), target.alpha, target.reward_scale, target.log_prob_shift
         obs, _ = self.eval_env.reset()
         rewards, log_probs, estimates = [], [], []
         done = truncated = False
         while not (done or truncated):
             env_action, log_prob, (obs_tensor, action) = self._policy_step(obs)
             estimates.append(float(q_estimate(self.model, obs_tensor, action)[0]))
-            log_probs.append(log_prob)
+            log_probs.append(log_prob + shift)
             obs, reward, done, truncated, _ = self.eval_env.step(env_action)
             rewards.append(scale * float(reward))
         bootstrap = 0.0
         if truncated and not done:
             _, log_prob, (obs_tensor, action) = self._policy_step(obs)
-            bootstrap = float(q_estimate(self.model, obs_tensor, action)[0]) - alpha * log_prob
+            bootstrap = float(q_estimate(self.model, obs_tensor, action)[0]) - alpha * (log_prob + shift)
         returns = soft_returns(np.array(rewards), np.array(log_probs), gamma, alpha, bootstrap)
         return np.array(estimates) - returns

@@ -11,7 +11,7 @@ from typing import Any
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from sb3_dsac.common.entropy import EntropyCoefficient
+from sb3_dsac.common.entropy import EntropyCoefficient, log_prob_shift
 
 #: Name of the model attribute that carries a controller's state through save/load.
 STATE_ATTRIBUTE = "alpha_controller_state"
@@ -40,6 +40,11 @@ class AlphaTarget(ABC):
     def reward_scale(self) -> float:
         """The factor the critic applies to rewards (its units)."""
         return 1.0
+
+    @property
+    def log_prob_shift(self) -> float:
+        """What to add to the actor's ``log pi`` to measure it in the critic's units (DSAC's ``entropy_units``)."""
+        return 0.0
 
     @property
     def n_updates(self) -> int:
@@ -79,6 +84,10 @@ class DSACTarget(AlphaTarget):
     @property
     def reward_scale(self) -> float:
         return float(self.model.reward_scale)  # type: ignore[attr-defined]
+
+    @property
+    def log_prob_shift(self) -> float:
+        return log_prob_shift(self.model.action_space, self.model.entropy_units)  # type: ignore[arg-type, attr-defined]
 
     def update_signal(self, source: str, n_new: int) -> Sequence[float]:
         stats = self.model.update_stats  # type: ignore[attr-defined]

@@ -2,10 +2,33 @@
 
 import math
 
+import numpy as np
 import torch as th
+from gymnasium import spaces
 
 from sb3_dsac.common.checks import is_positive_number
 from sb3_dsac.common.optim import optimizer_step
+
+#: ``entropy_units`` values: where ``log pi`` is measured. ``"squashed"``: SB3's tanh-squashed
+#: actions in [-1, 1] (SB3 SAC); ``"env"``: the environment's actions, rescaled to its bounds (DSAC-T)
+ENTROPY_UNITS = ("squashed", "env")
+
+
+def log_prob_shift(action_space: spaces.Box, entropy_units: str) -> float:
+    """
+    What to add to SB3's ``log pi`` (of the squashed action in [-1, 1]) to measure it in ``entropy_units``.
+
+    ``"squashed"``: 0. ``"env"``: ``-sum log((high - low) / 2)``, the log-Jacobian of the rescaling
+    to the environment's bounds, as the DSAC-T reference's ``TanhGaussDistribution`` subtracts it.
+    On Humanoid (17 actions bounded by +-0.4) that is +15.58, so the entropy bonus ``-alpha log pi``
+    is ``15.58 alpha`` lower per step than in SB3's units.
+    """
+    if entropy_units not in ENTROPY_UNITS:
+        raise ValueError(f"entropy_units must be one of {ENTROPY_UNITS}, got {entropy_units!r}")
+    if entropy_units == "squashed":
+        return 0.0
+    half_widths = (action_space.high.astype(np.float64) - action_space.low.astype(np.float64)) / 2.0
+    return -float(np.log(half_widths).sum())
 
 
 def initial_ent_coef(ent_coef: object) -> float | None:
@@ -30,6 +53,7 @@ class EntropyCoefficient:
     minimises ``-log_alpha * (log pi + target_entropy)`` over a batch, exactly as SB3's SAC.
     :meth:`set` hands alpha to an outside driver (a controller callback): the tensor is filled in
     place, so its optimiser and saving stay valid, and the dual step stays off until :meth:`unfreeze`.
+    That switch, :attr:`frozen`, is a plain bool: reading it never waits for a device.
 
     :param ent_coef: A float (fixed alpha), ``"auto"`` (learned, starting at 1) or ``"auto_<x>"``
         (learned, starting at x)
@@ -48,8 +72,8 @@ class EntropyCoefficient:
         self.log_ent_coef = th.full((1,), math.log(init_value), device=device, requires_grad=learned)
         # fused: one kernel per step, a third of the foreach loop's cost on a single scalar
         self.optimizer = th.optim.Adam([self.log_ent_coef], lr=learning_rate, fused=True) if learned else None
-        #: True while an outside driver holds alpha; a CPU tensor so that it is saved with the model
-        self.frozen_flag = th.zeros((), dtype=th.bool)
+        #: True while an outside driver holds alpha (DSAC saves it as the plain attribute ``ent_coef_frozen``)
+        self.frozen = False
 
     @property
     def value(self) -> float:
@@ -61,8 +85,9 @@ class EntropyCoefficient:
         return self.log_ent_coef.detach().exp()
 
     @property
-    def frozen(self) -> bool:
-        return bool(self.frozen_flag)
+    def frozen_flag(self) -> "SavedFrozenFlag":
+        """Where ``load`` puts the flag of files that kept it as the tensor ``temperature.frozen_flag``."""
+        return SavedFrozenFlag(self)
 
     @property
     def learns(self) -> bool:
@@ -75,13 +100,13 @@ class EntropyCoefficient:
             raise ValueError(f"ent_coef value must be a finite float > 0, got {value!r}")
         with th.no_grad():
             self.log_ent_coef.fill_(math.log(float(value)))
-        self.frozen_flag.fill_(True)
+        self.frozen = True
 
     def unfreeze(self) -> None:
         """Let the dual update drive alpha again, from its current value."""
         if self.optimizer is None:
             raise ValueError(f"ent_coef={self.ent_coef!r} is fixed: only a model built with ent_coef='auto' learns alpha")
-        self.frozen_flag.fill_(False)
+        self.frozen = False
 
     def update(self, log_prob: th.Tensor) -> th.Tensor:
         """
@@ -99,3 +124,22 @@ class EntropyCoefficient:
         loss = -(self.log_ent_coef.detach() * excess).reshape(())
         optimizer_step(self.optimizer)
         return loss
+
+
+class SavedFrozenFlag:
+    """
+    The dual update's switch as files of main at e636a5d saved it: the tensor
+    ``temperature.frozen_flag``, which SB3's ``load`` restores by assigning its ``.data`` (on the
+    model's device). Assigning here sets the plain :attr:`EntropyCoefficient.frozen` instead.
+    """
+
+    def __init__(self, owner: EntropyCoefficient) -> None:
+        self._owner = owner
+
+    @property
+    def data(self) -> th.Tensor:
+        return th.tensor(self._owner.frozen)
+
+    @data.setter
+    def data(self, value: th.Tensor) -> None:
+        self._owner.frozen = bool(value)

@@ -3,7 +3,7 @@
 import contextlib
 import inspect
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import numpy as np
@@ -23,7 +23,7 @@ from sb3_dsac.common.buffers import DSACReplayBuffer
 from sb3_dsac.common.checks import is_finite_number, is_non_negative_int, is_positive_int, is_positive_number
 from sb3_dsac.common.critic_types import CRITIC_TYPES, check_critic_type
 from sb3_dsac.common.distribution import ReturnDistribution, SoftTDTarget, update_running_std
-from sb3_dsac.common.entropy import EntropyCoefficient, initial_ent_coef
+from sb3_dsac.common.entropy import ENTROPY_UNITS, EntropyCoefficient, initial_ent_coef, log_prob_shift
 from sb3_dsac.common.optim import optimizer_step, zero_grad
 from sb3_dsac.common.risk import RiskMeasure
 from sb3_dsac.dsac.policies import CnnPolicy, DSACActor, DSACPolicy, MlpPolicy, MultiInputPolicy
@@ -34,6 +34,10 @@ SelfDSAC = TypeVar("SelfDSAC", bound="DSAC")
 MATMUL_PRECISIONS = (None, "highest", "high", "medium")
 #: ``update_order`` values: SB3 SAC's (critic step, then the actor loss on the stepped critics) or DSAC-T's
 UPDATE_ORDERS = ("sb3", "reference")
+#: Names ``target_entropy`` takes besides a float (see :meth:`DSAC._resolve_target_entropy`)
+TARGET_ENTROPIES = ("auto", "reference")
+#: The action spaces DSAC acts in (SB3's ``supported_action_spaces``)
+SUPPORTED_ACTION_SPACES = (spaces.Box,)
 
 
 @contextlib.contextmanager
@@ -112,11 +116,17 @@ class DSAC(OffPolicyAlgorithm):
     :param n_steps: n-step returns (``NStepReplayBuffer``); its per-transition discounts are honoured
     :param ent_coef: Entropy coefficient alpha: a float (fixed), ``"auto"`` (learned, starting at 1)
         or ``"auto_<x>"`` (learned, starting at x)
-    :param ent_coef_learning_rate: Adam learning rate of the learned entropy coefficient; None: the
-        initial ``learning_rate``, as SB3 SAC
+    :param ent_coef_learning_rate: Adam learning rate of the learned entropy coefficient, constant; None:
+        ``learning_rate`` and its schedule, as SB3 SAC
     :param target_entropy: Target entropy of the learned coefficient: ``"auto"`` = ``-dim(A)`` in SB3's
         squashed [-1, 1] action units (SB3 SAC), ``"reference"`` = ``-dim(A)`` in the environment's
-        action units (the DSAC-T reference), i.e. ``-dim(A) - sum log((high - low) / 2)``, or a float
+        action units (the DSAC-T reference), or a float in the units of ``entropy_units``. In squashed
+        units ``"reference"`` is ``-dim(A) - sum log((high - low) / 2)``; in env units ``"auto"`` is
+        ``-dim(A) + sum log((high - low) / 2)``: either name asks for the same policy entropy in both units
+    :param entropy_units: Where ``log pi`` is measured, in the soft TD target, the actor loss and the dual
+        step alike: ``"squashed"`` (SB3 SAC's tanh-squashed actions in [-1, 1]) or ``"env"`` (the
+        environment's actions, as the DSAC-T reference), where the per-step entropy bonus
+        ``-alpha log pi`` is ``alpha * sum log((high - low) / 2)`` apart (15.6 alpha lower on Humanoid's +-0.4 bounds)
     :param policy_delay: The critics step every gradient step; the actor, alpha and the target
         critics every ``policy_delay`` gradient steps
     :param reward_scale: Rewards are multiplied by this inside the update (the buffer keeps raw rewards)
@@ -150,7 +160,10 @@ class DSAC(OffPolicyAlgorithm):
         the stepped critics. ``"reference"`` (DSAC-T's ``dsac_v2.py``): on the updates where the actor
         steps, both losses read the critics before their step, which lets them share the first
         critic layer's product with the observations (fewer matrix products per update), then both
-        step. The two orders give different numbers: see the README's "Defaults and where they come from"
+        step. The two orders give different numbers: see the README's "Defaults and where they come from".
+        With ``policy_delay=k`` the actor steps at the updates ``k, 2k, ...`` in SB3's order (counting
+        from 1, as ``_n_updates``) and at ``1, k + 1, 2k + 1, ...`` in the reference's, whose update
+        counter starts at 0 (``iteration % delay_update == 0``)
     :param check_inputs: Refuse (``ValueError``) observations and rewards with NaN or inf from the
         environment. Non-finite losses always stop training with a ``FloatingPointError`` that
         names the quantity and the gradient step.
@@ -195,6 +208,7 @@ class DSAC(OffPolicyAlgorithm):
         ent_coef: str | float = "auto",
         ent_coef_learning_rate: float | None = None,
         target_entropy: str | float = "auto",
+        entropy_units: str = "squashed",
         policy_delay: int = 1,
         reward_scale: float = 1.0,
         critic_type: str = "gaussian",
@@ -242,44 +256,43 @@ class DSAC(OffPolicyAlgorithm):
                 f"critic_type={critic_type!r} and policy_kwargs['critic_type']={policy_kwargs['critic_type']!r} disagree"
             )
         policy_kwargs["n_quantiles"] = n_quantiles
-        try:
-            super().__init__(
-                policy,
-                env,
-                learning_rate,
-                buffer_size,
-                learning_starts,
-                batch_size,
-                tau,
-                gamma,
-                train_freq,
-                gradient_steps,
-                action_noise=action_noise,
-                replay_buffer_class=replay_buffer_class,
-                replay_buffer_kwargs=replay_buffer_kwargs,
-                optimize_memory_usage=optimize_memory_usage,
-                n_steps=n_steps,
-                policy_kwargs=policy_kwargs,
-                stats_window_size=stats_window_size,
-                tensorboard_log=tensorboard_log,
-                verbose=verbose,
-                device=device,
-                seed=seed,
-                use_sde=use_sde,
-                sde_sample_freq=sde_sample_freq,
-                use_sde_at_warmup=use_sde_at_warmup,
-                supported_action_spaces=(spaces.Box,),
-                support_multi_env=True,
-            )
-        except AssertionError as error:
-            if "action spaces" not in str(error):
-                raise
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            tau,
+            gamma,
+            train_freq,
+            gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            use_sde_at_warmup=use_sde_at_warmup,
+            supported_action_spaces=None,  # checked below, by DSAC's own error
+            support_multi_env=True,
+        )
+        if self.env is not None and not isinstance(self.action_space, SUPPORTED_ACTION_SPACES):
             raise UnsupportedSpaceError(
-                f"DSAC needs a continuous action space: env.action_space must be a gymnasium.spaces.Box ({error})"
-            ) from None
+                "DSAC needs a continuous action space: env.action_space must be a gymnasium.spaces.Box "
+                f"(one of {SUPPORTED_ACTION_SPACES}), got {self.action_space}"
+            )
         self.ent_coef = ent_coef
         self.ent_coef_learning_rate = ent_coef_learning_rate
         self.target_entropy = target_entropy
+        self.entropy_units = entropy_units
         self.policy_delay = policy_delay
         self.reward_scale = reward_scale
         self.critic_type = critic_type
@@ -294,8 +307,9 @@ class DSAC(OffPolicyAlgorithm):
         self.matmul_precision = matmul_precision
         self.update_order = update_order
         self.check_inputs = check_inputs
-        #: The state of the controller that drives alpha (see :mod:`sb3_dsac.callbacks`); saved with the model
-        self.alpha_controller_state: dict[str, Any] | None = None
+        #: The state of the controller that drives alpha (a :class:`~sb3_dsac.callbacks.ControllerState`, or
+        #: the plain dict a loaded file keeps until a controller takes it up); saved with the model
+        self.alpha_controller_state: Mapping[str, Any] | None = None
         self.update_stats = UpdateStatistics(update_stats_window)
         #: alpha (:class:`~sb3_dsac.common.entropy.EntropyCoefficient`), built in ``_setup_model``
         self.temperature: EntropyCoefficient
@@ -303,14 +317,19 @@ class DSAC(OffPolicyAlgorithm):
         self.returns: ReturnDistribution
         #: Running mean ``sigma_bar`` of each critic's predicted std (DSAC-T); training state, saved
         self.return_std_bar: th.Tensor
+        #: What to add to SB3's ``log pi`` to measure it in ``entropy_units``, set in ``_setup_model``
+        self._log_prob_shift = 0.0
 
         if _init_setup_model:
             self._setup_model()  # checks the arguments first
-        else:
-            self._check_arguments()
 
     def _check_arguments(self) -> None:
-        """Raise a ``ValueError`` naming the first invalid argument and what is allowed."""
+        """
+        Raise a ``ValueError`` naming the first invalid argument and what is allowed; sets nothing.
+        It runs once, when the model is set up: ``DSAC.load(path, **kwargs)`` and rl-zoo3's
+        ``--trained-agent`` set arguments after ``__init__``. The parts built from an argument
+        (the critic type, the risk measure, the controller) refuse a bad one as they are built.
+        """
         # tau = 0 freezes the target critics, as SAC allows
         if not is_finite_number(self.tau) or not 0.0 <= self.tau <= 1.0:
             raise ValueError(f"tau must be in [0, 1], got {self.tau!r}")
@@ -338,6 +357,8 @@ class DSAC(OffPolicyAlgorithm):
             )
         if self.target_entropy not in TARGET_ENTROPIES and not is_finite_number(self.target_entropy):
             raise ValueError(f"target_entropy must be one of {TARGET_ENTROPIES} or a float, got {self.target_entropy!r}")
+        if self.entropy_units not in ENTROPY_UNITS:
+            raise ValueError(f"entropy_units must be one of {ENTROPY_UNITS}, got {self.entropy_units!r}")
         if not is_positive_int(self.policy_delay):
             raise ValueError(f"policy_delay must be an integer >= 1, got {self.policy_delay!r}")
         if not is_positive_number(self.reward_scale):
@@ -346,11 +367,7 @@ class DSAC(OffPolicyAlgorithm):
             raise ValueError(f"clip_bound must be 'adaptive' or a float > 0, got {self.clip_bound!r}")
         if self.tau_b is not None and (not is_finite_number(self.tau_b) or not 0.0 < self.tau_b <= 1.0):
             raise ValueError(f"tau_b must be None (= tau) or in (0, 1], got {self.tau_b!r}")
-        # The critic type checks its own options and refuses another type's
-        self.returns = CRITIC_TYPES[self.critic_type](**self._critic_type_options())
-        self.risk_measure = RiskMeasure.parse(self.risk)
-        if self.alpha_controller is not None:
-            make_alpha_controller(self.alpha_controller)  # raises naming what is wrong
+        self._critic_type_options()  # refuses another critic type's options
         if not is_positive_int(self.update_stats_window):
             raise ValueError(f"update_stats_window must be an integer >= 1, got {self.update_stats_window!r}")
         if self.matmul_precision not in MATMUL_PRECISIONS:
@@ -373,9 +390,19 @@ class DSAC(OffPolicyAlgorithm):
                     )
         return {option: getattr(self, option) for option in own.options}
 
+    def _build_from_arguments(self) -> None:
+        """The critic type, the risk measure and the controller of the arguments (each refuses a bad one)."""
+        #: How this critic type is read, trained and valued
+        self.returns = CRITIC_TYPES[self.critic_type](**self._critic_type_options())
+        self.risk_measure = RiskMeasure.parse(self.risk)
+        #: The controller of ``alpha_controller``, attached to every :meth:`learn`
+        self._alpha_controller_callback = (
+            None if self.alpha_controller is None else make_alpha_controller(self.alpha_controller)
+        )
+
     def _setup_model(self) -> None:
-        # Again here: DSAC.load(path, **kwargs) and rl-zoo3's --trained-agent set arguments after __init__
         self._check_arguments()
+        self._build_from_arguments()
         # A new window size, or a history saved by 0.1.0 (without q_mean): rebuilt, keeping the values
         if self.update_stats.critic_loss.maxlen != self.update_stats_window or not hasattr(self.update_stats, "q_mean"):
             old, self.update_stats = self.update_stats, UpdateStatistics(self.update_stats_window)
@@ -395,27 +422,29 @@ class DSAC(OffPolicyAlgorithm):
         self._critic_parameters = list(self.critic.parameters())
         self._critic_target_parameters = list(self.critic_target.parameters())
 
+        self._log_prob_shift = log_prob_shift(self.action_space, self.entropy_units)  # type: ignore[arg-type]
         self.target_entropy = self._resolve_target_entropy()
         alpha_lr = self.lr_schedule(1) if self.ent_coef_learning_rate is None else self.ent_coef_learning_rate
         self.temperature = EntropyCoefficient(self.ent_coef, self.target_entropy, alpha_lr, self.device)
-        # Files of version 0.1.0 kept the flag as a plain attribute; newer ones as the tensor temperature.frozen_flag
-        if self.__dict__.pop("ent_coef_frozen", False):
-            self.temperature.frozen_flag.fill_(True)
+        # The dual update's switch, saved as a plain attribute (files of main at e636a5d kept it as the
+        # tensor temperature.frozen_flag, which load then assigns: see EntropyCoefficient.frozen_flag)
+        self.temperature.frozen = bool(self.__dict__.pop("ent_coef_frozen", False))
         # Negative: not initialised yet, the first batch sets it (DSAC-T)
         self.return_std_bar = th.full((self.critic.n_critics,), -1.0, device=self.device)
 
     def _resolve_target_entropy(self) -> float:
         """
-        ``"auto"``: ``-dim(A)`` in SB3's squashed [-1, 1] action units (SB3 SAC). ``"reference"``:
-        the DSAC-T reference's ``-dim(A)`` measured in the environment's action units, which in
-        squashed units is ``-dim(A) - sum log((high - low) / 2)`` (the same where the bounds are +-1).
+        The target entropy in the units of ``entropy_units``. ``"auto"``: ``-dim(A)`` in SB3's squashed
+        [-1, 1] action units (SB3 SAC). ``"reference"``: the DSAC-T reference's ``-dim(A)`` in the
+        environment's action units, which in squashed units is ``-dim(A) - sum log((high - low) / 2)``
+        (the same where the bounds are +-1). A float is taken as it is.
         """
         action_space: spaces.Box = self.action_space  # type: ignore[assignment]
+        minus_dim = -float(np.prod(action_space.shape))
         if self.target_entropy == "auto":
-            return -float(np.prod(action_space.shape))
+            return minus_dim - self._log_prob_shift
         if self.target_entropy == "reference":
-            half_widths = (action_space.high.astype(np.float64) - action_space.low.astype(np.float64)) / 2.0
-            return -float(np.prod(action_space.shape)) - float(np.log(half_widths).sum())
+            return minus_dim + log_prob_shift(action_space, "env") - self._log_prob_shift
         return float(self.target_entropy)
 
     def _create_aliases(self) -> None:
@@ -461,7 +490,12 @@ class DSAC(OffPolicyAlgorithm):
 
     def _train(self, gradient_steps: int, batch_size: int) -> None:
         self.policy.set_training_mode(True)
-        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None and self.ent_coef_learning_rate is None:
+            optimizers.append(self.ent_coef_optimizer)  # on the schedule, as SB3 SAC's
+        self._update_learning_rate(optimizers)
+        if self.ent_coef_optimizer is not None:
+            self.logger.record("train/ent_coef_learning_rate", self.ent_coef_optimizer.param_groups[0]["lr"])
 
         critic_stats: list[CriticStats] = []
         actor_stats: list[ActorStats] = []
@@ -471,7 +505,7 @@ class DSAC(OffPolicyAlgorithm):
             if self.use_sde:
                 self.actor.reset_noise()
             ent_coef = self.temperature.tensor()
-            actor_update = self._n_updates % self.policy_delay == 0
+            actor_update = self._steps_actor(self._n_updates)
             actor_stat: ActorStats | None = None
             if actor_update and self.update_order == "reference":
                 critic_stat, actor_stat = self._joint_step(replay_data, ent_coef)
@@ -489,6 +523,27 @@ class DSAC(OffPolicyAlgorithm):
             th.stack([th.stack(stats) for stats in actor_stats]).cpu().numpy() if actor_stats else None,
         )
 
+    def _steps_actor(self, update: int) -> bool:
+        """
+        Whether update ``update`` (counted from 1, as ``_n_updates``) steps the actor, alpha and the
+        target critics: every ``policy_delay``-th, from the ``policy_delay``-th on in SB3's order, from
+        the first on in the reference's (``dsac_v2.py`` counts from 0: ``iteration % delay_update == 0``).
+        """
+        return (update - self._actor_phase) % self.policy_delay == 0
+
+    @property
+    def _actor_phase(self) -> int:
+        """The first update (counted from 0) that steps the actor: ``policy_delay - 1`` (SB3) or 0 (reference)."""
+        return 1 if self.update_order == "reference" else 0
+
+    def _policy_sample(self, observations: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """``a ~ pi(s)`` and ``log pi(a|s)``, ``(batch, 1)``, in the units of ``entropy_units``."""
+        actions, log_prob = self.actor.action_log_prob(observations)
+        log_prob = log_prob.reshape(-1, 1)
+        if self._log_prob_shift:
+            log_prob = log_prob + self._log_prob_shift
+        return actions, log_prob
+
     def _as_float32(self, replay_data: ReplayBufferSamples) -> ReplayBufferSamples:
         """
         Float64 Box observations (MuJoCo's) cast once per batch instead of in each of the five
@@ -504,12 +559,12 @@ class DSAC(OffPolicyAlgorithm):
         """The target critics' output at ``(s', a' ~ pi(s'))`` and the shared parts of the soft TD target (no gradients)."""
         discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
         with th.no_grad():
-            next_actions, next_log_prob = self.actor.action_log_prob(replay_data.next_observations)
+            next_actions, next_log_prob = self._policy_sample(replay_data.next_observations)
             next_out = self.critic_target(replay_data.next_observations, next_actions)
             target = SoftTDTarget(
                 rewards=self.reward_scale * replay_data.rewards,
                 not_done_discount=(1.0 - replay_data.dones) * discounts,
-                entropy_term=ent_coef * next_log_prob.reshape(-1, 1),
+                entropy_term=ent_coef * next_log_prob,
             )
         return next_out, target
 
@@ -540,8 +595,7 @@ class DSAC(OffPolicyAlgorithm):
 
     def _actor_step(self, observations: th.Tensor, ent_coef: th.Tensor) -> "ActorStats":
         """One gradient step of the actor ``mean(alpha log pi - value)``, then the temperature's own step."""
-        actions_pi, log_prob = self.actor.action_log_prob(observations)
-        log_prob = log_prob.reshape(-1, 1)
+        actions_pi, log_prob = self._policy_sample(observations)
         actor_loss = self._actor_loss(log_prob, self.critic(observations, actions_pi), ent_coef)
         zero_grad(self.actor.optimizer)
         # Only the actor's gradients: the critic weights get none from this loss
@@ -556,8 +610,7 @@ class DSAC(OffPolicyAlgorithm):
         product with them is shared); then both backward passes, both steps and the temperature's.
         """
         next_out, target = self._soft_td_target(replay_data, ent_coef)
-        actions_pi, log_prob = self.actor.action_log_prob(replay_data.observations)
-        log_prob = log_prob.reshape(-1, 1)
+        actions_pi, log_prob = self._policy_sample(replay_data.observations)
         out, out_pi = self.critic.forward_branches(replay_data.observations, (replay_data.actions, actions_pi))
         critic_loss, critic_stats = self._critic_loss(out, next_out, target, ent_coef)
         actor_loss = self._actor_loss(log_prob, out_pi, ent_coef)
@@ -581,7 +634,7 @@ class DSAC(OffPolicyAlgorithm):
         self._check_finite(critic_stats, CriticStats._fields, first_update=self._n_updates - len(critic_stats) + 1, every=1)
         if actor_stats is not None:
             first_actor_update = self._n_updates - len(critic_stats) + 1
-            first_actor_update += (-first_actor_update) % self.policy_delay
+            first_actor_update += (self._actor_phase - first_actor_update) % self.policy_delay
             self._check_finite(actor_stats, ActorStats._fields, first_update=first_actor_update, every=self.policy_delay)
         stats = CriticStats(*critic_stats.T)
         self.update_stats.critic_loss.extend(stats.critic_loss.tolist())
@@ -640,7 +693,7 @@ class DSAC(OffPolicyAlgorithm):
 
     def _make_alpha_controller(self) -> BaseCallback | None:
         """The controller of the ``alpha_controller`` argument, attached to every :meth:`learn`."""
-        return None if self.alpha_controller is None else make_alpha_controller(self.alpha_controller)
+        return self._alpha_controller_callback
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
         drivers = [type(cb).__name__ for cb in _flatten(callback) if getattr(cb, "drives_alpha", False)]
@@ -660,6 +713,9 @@ class DSAC(OffPolicyAlgorithm):
             "temperature",
             "returns",
             "_cast_observations",
+            "_log_prob_shift",
+            "_alpha_controller_callback",
+            "risk_measure",
             "_actor_parameters",
             "_critic_parameters",
             "_critic_target_parameters",
@@ -672,7 +728,16 @@ class DSAC(OffPolicyAlgorithm):
         state_dicts = ["policy", "actor.optimizer", "critic.optimizer"]
         if self.ent_coef_optimizer is not None:
             state_dicts.append("ent_coef_optimizer")
-        return state_dicts, ["log_ent_coef", "return_std_bar", "temperature.frozen_flag"]
+        return state_dicts, ["log_ent_coef", "return_std_bar"]
+
+    def save(self, path: Any, exclude: Iterable[str] | None = None, include: Iterable[str] | None = None) -> None:
+        # The dual update's switch goes with the plain attributes (version 0.1.0's name): a tensor
+        # would be loaded onto the model's device and read back from there at every actor update
+        self.ent_coef_frozen = self.temperature.frozen
+        try:
+            super().save(path, exclude=exclude, include=include)
+        finally:
+            del self.ent_coef_frozen
 
 
 class CriticStats(NamedTuple):
@@ -692,10 +757,6 @@ class ActorStats(NamedTuple):
     actor_loss: th.Tensor
     #: 0 when alpha is not learned
     ent_coef_loss: th.Tensor
-
-
-#: Names ``target_entropy`` takes besides a float (see :meth:`DSAC._resolve_target_entropy`).
-TARGET_ENTROPIES = ("auto", "reference")
 
 
 class NonFiniteError(FloatingPointError, ValueError):
