@@ -1,6 +1,9 @@
 """The paper's alpha controllers: their rules, the signal, and their effect on real runs."""
 
+import inspect
 import math
+import pickle
+import warnings
 
 import numpy as np
 import pytest
@@ -11,7 +14,10 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
 from sb3_dsac import DSAC
 from sb3_dsac.callbacks import (
+    BASE_PARAMS,
     STATE_ATTRIBUTE,
+    AlphaController,
+    ControllerState,
     ExponentialAdaptiveAlpha,
     ExponentialDecayAlpha,
     LinearAdaptiveAlpha,
@@ -372,3 +378,74 @@ BAD_PARAMETERS = [
 def test_bad_parameters_raise_naming_them(cls, kwargs, message):
     with pytest.raises(ValueError, match=message):
         cls(**kwargs)
+
+
+def test_a_controller_inside_the_band_at_alpha_max_does_not_warn():
+    # ent_coef="auto" starts alpha at 1.0, the default alpha_max; V stays in the band, so the rule leaves
+    # alpha there: that is the rule working, not a controller stuck at its clamp
+    model = DSAC("MlpPolicy", "Pendulum-v1", **SMALL)
+    controller = ExponentialAdaptiveAlpha(variance_source="reward", epoch_length=20, variance_scale="absolute", v_low=0.0,
+                                          v_high=1e6, clamp_warning_epochs=3)  # fmt: skip
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model.learn(300, callback=controller)
+    assert [str(w.message) for w in caught if "alpha has been at" in str(w.message)] == []
+    assert controller.state["epoch"] == controller.state["epochs_in_band"] == (300 - 50) // 20
+    assert controller.state["epochs_at_clamp"] == 0 and model.ent_coef_value == pytest.approx(1.0)
+    assert model.logger.name_to_value["adapt/at_clamp"] == 1.0  # it sits at the clamp, and says so
+
+
+def test_a_controller_pushed_against_alpha_max_warns():
+    model = DSAC("MlpPolicy", "Pendulum-v1", **SMALL)
+    controller = ExponentialAdaptiveAlpha(variance_source="reward", epoch_length=20, variance_scale="absolute", v_low=1e5,
+                                          v_high=1e6, clamp_warning_epochs=3)  # fmt: skip
+    with pytest.warns(UserWarning, match=r"alpha has been at alpha_max=1 for 3 epochs, the rule pushing it there"):
+        model.learn(300, callback=controller)
+
+
+@pytest.mark.parametrize("algo", [SAC, TQC])
+def test_the_relative_scale_holds_alpha_through_its_reference_epoch_on_sac_and_tqc(algo):
+    # SAC / TQC with ent_coef="auto" run their own dual step in every train(): the controller sets
+    # alpha before each one, the reference epoch's included
+    kwargs = dict(SMALL, policy_kwargs=dict(net_arch=[32, 32], **({"n_quantiles": 5} if algo is TQC else {})))
+    model = algo("MlpPolicy", "Pendulum-v1", ent_coef="auto", **kwargs)
+    controller = LinearAdaptiveAlpha(beta=0.1, variance_source="reward", window=50, epoch_length=50, initial_alpha=0.2,
+                                     variance_scale="relative")  # fmt: skip
+    recorder = AlphaUsedRecorder(controller)
+    model.learn(300, callback=CallbackList([recorder, controller]))
+    assert controller.state["reference"] is not None and controller.state["epoch"] == 4  # epochs at 150, ..., 300
+    used, set_by_controller = np.array(recorder.pairs).T
+    assert len(used) == 300 - 50 - 1
+    np.testing.assert_allclose(used, set_by_controller, rtol=1e-6)
+
+
+def test_the_state_is_typed_reads_as_the_dict_files_keep_and_pickles_as_that_dict(tmp_path):
+    model = DSAC("MlpPolicy", "Pendulum-v1", **SMALL)
+    controller = LinearDecayAlpha(gamma_decay=0.01, epoch_length=50, variance_source="reward", initial_alpha=0.5, window=30)
+    model.learn(150, callback=controller)
+    state = controller.state
+    assert isinstance(state, ControllerState) and state.epoch == state["epoch"] == 2
+    assert set(dict(state)) == set(ControllerState.__dataclass_fields__) and state.config["gamma_decay"] == 0.01
+    assert type(pickle.loads(pickle.dumps(state))) is dict
+    model.save(tmp_path / "model.zip")
+    loaded = DSAC.load(tmp_path / "model.zip")
+    assert type(loaded.alpha_controller_state) is dict and loaded.alpha_controller_state == dict(state)
+    resumed = ControllerState.from_saved(loaded.alpha_controller_state, window=10)
+    assert list(resumed.signal) == list(state.signal)[-10:] and resumed.signal.maxlen == 10
+
+
+def test_the_parameter_lists_are_the_signatures():
+    assert set(BASE_PARAMS) == set(inspect.signature(AlphaController.__init__).parameters) - {"self", "verbose"}
+    assert MultiplicativeAlpha.rule_params == ("beta_decay", "beta_inc")
+    assert ExponentialDecayAlpha(decay_rate=0.2).config == {
+        **{name: getattr(ExponentialDecayAlpha(), name) for name in BASE_PARAMS},
+        "decay_rate": 0.2,
+        "form": "plain",
+    }
+
+
+def test_next_alpha_is_pure():
+    controller = ExponentialDecayAlpha(decay_rate=0.1)
+    before = dict(controller.state)
+    assert controller.next_alpha(0.5, 0.0, 2, alpha0=0.8) == pytest.approx(0.8 * math.exp(-0.2))
+    assert dict(controller.state) == before

@@ -15,11 +15,13 @@ The ``"reward"`` and ``"critic_loss"`` sources also work on SB3 ``SAC`` and sb3-
 A controller reaches the model only through :mod:`sb3_dsac.callbacks.target`.
 """
 
+import inspect
 import math
 import warnings
 from abc import ABC, abstractmethod
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
 import numpy as np
@@ -65,11 +67,91 @@ def window_second_moment(source: str, signal: Iterable[float], return_means: Ite
     return float(np.mean(np.square(list(signal))))
 
 
-#: Arguments every controller has; :attr:`AlphaController.rule_params` adds the rule's own.
-BASE_PARAMS = (
-    "variance_source", "variance_scale", "window", "epoch_length", "initial_alpha", "alpha_min", "alpha_max", "v_low",
-    "v_high", "adjust_during_warmup", "clamp_warning_epochs",
-)  # fmt: skip
+@dataclass(eq=False)
+class ControllerState(Mapping[str, Any]):
+    """
+    What a controller carries from epoch to epoch and through save/load (the model's
+    ``alpha_controller_state``).
+
+    It also reads as the plain dict that files keep (``state["epoch"]``, ``dict(state)``), and it
+    pickles as that dict, so that a saved model needs no class of this package to be read;
+    :meth:`from_saved` takes such a dict back (files of 0.1.0 lack some keys: they take their fresh values).
+    """
+
+    #: The controller class that wrote it: a controller of another kind starts afresh
+    kind: str
+    #: Adjustments made so far
+    epoch: int = 0
+    #: alpha after the last adjustment (None until the controller starts)
+    alpha: float | None = None
+    #: alpha when the controller started (eq. 18's alpha_0)
+    alpha0: float | None = None
+    #: ``V`` of the last adjustment, scaled
+    variance: float = float("nan")
+    #: The divisor of ``V``: the reference epoch's (``variance_scale="relative"``) or the largest so far
+    #: (``"peak"``); None until measured
+    reference: float | None = None
+    #: The last ``window`` values of the signal
+    signal: deque[float] = field(default_factory=deque)
+    #: The critic's mean return of the same updates (``"return"`` with ``variance_scale="mean_square"``)
+    return_mean: deque[float] = field(default_factory=deque)
+    #: Env step at which the current epoch started
+    epoch_start: int = 0
+    #: Episodes ended in the current epoch (``epoch_length="episode"``)
+    episodes: int = 0
+    #: The model's update count when the signal last read its statistics
+    n_updates_seen: int = 0
+    #: Epochs whose ``V`` was inside the band
+    epochs_in_band: int = 0
+    #: Consecutive epochs in which the rule pushed alpha against a clamp
+    epochs_at_clamp: int = 0
+    #: Whether this run warned about it
+    clamp_warned: bool = False
+    #: The arguments of the controller that drives it (:attr:`AlphaController.config`)
+    config: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def fresh(cls, kind: str, window: int) -> "ControllerState":
+        return cls(kind=kind, signal=deque(maxlen=window), return_mean=deque(maxlen=window))
+
+    @classmethod
+    def from_saved(cls, saved: Mapping[str, Any], window: int) -> "ControllerState":
+        """A saved state (a dict, as files keep it, or a state), its windows resized to ``window``."""
+        state = cls.fresh(saved["kind"], window)
+        for name in _STATE_FIELDS:
+            if name in saved and name not in ("signal", "return_mean"):
+                setattr(state, name, saved[name])
+        state.signal.extend(saved.get("signal", ()))
+        state.return_mean.extend(saved.get("return_mean", ()))
+        return state
+
+    def as_dict(self) -> dict[str, Any]:
+        """The plain dict of the state, as files keep it (the windows are the state's own deques)."""
+        return {name: getattr(self, name) for name in _STATE_FIELDS}
+
+    def __getitem__(self, name: str) -> Any:
+        if name not in _STATE_FIELDS:
+            raise KeyError(name)
+        return getattr(self, name)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(_STATE_FIELDS)
+
+    def __len__(self) -> int:
+        return len(_STATE_FIELDS)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return dict, (self.as_dict(),)
+
+
+_STATE_FIELDS = tuple(f.name for f in fields(ControllerState))
+
+
+def init_params(cls: type) -> tuple[str, ...]:
+    """The named arguments of ``cls.__init__`` (not ``self``, ``verbose``, ``*args`` or ``**kwargs``)."""
+    parameters = inspect.signature(cls.__init__).parameters.values()  # type: ignore[misc]
+    variadic = (inspect.Parameter.VAR_POSITIONAL, inspect.Parameter.VAR_KEYWORD)
+    return tuple(p.name for p in parameters if p.name not in ("self", "verbose") and p.kind not in variadic)
 
 
 class AlphaController(BaseCallback, ABC):
@@ -98,8 +180,9 @@ class AlphaController(BaseCallback, ABC):
     :param v_high: Upper bound of the target variance band
     :param adjust_during_warmup: Also adjust alpha before ``learning_starts`` (while the model only
         collects random actions); off by default: epochs start with learning
-    :param clamp_warning_epochs: Warn once when alpha has sat at ``alpha_min`` or ``alpha_max`` for
-        this many consecutive epochs (``adapt/at_clamp`` logs it every epoch)
+    :param clamp_warning_epochs: Warn once when the rule has pushed alpha against ``alpha_min`` or
+        ``alpha_max`` for this many consecutive epochs (a rule that leaves alpha where it sits, inside
+        the band, does not count; ``adapt/at_clamp`` logs every epoch whether alpha sits at a clamp)
     :param verbose: 1 prints each adjustment
 
     For ``"return"``, each value of the signal is already a variance (the batch mean of the
@@ -107,8 +190,8 @@ class AlphaController(BaseCallback, ABC):
     ``"critic_loss"``, ``V`` is eq. 21 over the window.
     """
 
-    #: Names of the rule's own arguments (for :attr:`config`)
-    rule_params: tuple[str, ...] = ()
+    #: Names of the rule's own arguments (for :attr:`config`): those of its ``__init__``
+    rule_params: ClassVar[tuple[str, ...]] = ()
     #: Whether the rule reads ``V`` (the decays do not: they need no reference epoch)
     uses_variance: ClassVar[bool] = True
     #: Declares a callback that sets alpha: DSAC refuses two in one run
@@ -161,30 +244,56 @@ class AlphaController(BaseCallback, ABC):
         self.v_high = v_high
         self.adjust_during_warmup = adjust_during_warmup
         self.clamp_warning_epochs = clamp_warning_epochs
-        self.state: dict[str, Any] = self._fresh_state()
+        self.state = ControllerState.fresh(type(self).__name__, window)
         self.target: AlphaTarget
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "__init__" in cls.__dict__:
+            cls.rule_params = tuple(name for name in init_params(cls) if name not in BASE_PARAMS)
 
     # --- The rule of each controller ----------------------------------------------------------
 
     @abstractmethod
-    def next_alpha(self, alpha: float, variance: float, epoch: int) -> float:
+    def next_alpha(self, alpha: float, variance: float, epoch: int, alpha0: float) -> float:
         """
-        The unclamped alpha after epoch ``epoch`` (1 for the first adjustment).
+        The unclamped alpha after epoch ``epoch`` (1 for the first adjustment); a pure function of
+        its arguments and the controller's settings.
 
         :param alpha: alpha before this epoch
         :param variance: ``V`` of this epoch, scaled (``variance_scale``)
         :param epoch: 1-based index of this epoch
+        :param alpha0: alpha when the controller started
         """
 
+    def clamp(self, alpha: float) -> float:
+        return float(np.clip(alpha, self.alpha_min, self.alpha_max))
+
     def step(self, alpha: float, variance: float, epoch: int) -> float:
-        """One epoch of the rule, clamped to ``[alpha_min, alpha_max]``."""
-        return float(np.clip(self.next_alpha(alpha, variance, epoch), self.alpha_min, self.alpha_max))
+        """
+        One epoch of the rule, clamped to ``[alpha_min, alpha_max]``. Used on its own, the rule
+        takes the first alpha it steps from as alpha_0 (kept in :attr:`state`).
+        """
+        if self.state.alpha0 is None:
+            self.state.alpha0 = alpha
+        return self.clamp(self.next_alpha(alpha, variance, epoch, self.state.alpha0))
 
     def in_band(self, variance: float) -> bool:
         return self.v_low <= variance <= self.v_high
 
     def at_clamp(self, alpha: float) -> bool:
         return alpha <= self.alpha_min * (1 + 1e-9) or alpha >= self.alpha_max * (1 - 1e-9)
+
+    def pushed_against_clamp(self, alpha: float, unclamped: float) -> str | None:
+        """
+        ``"alpha_min"`` or ``"alpha_max"`` when the rule moved alpha (from ``alpha`` to ``unclamped``)
+        to or past that clamp, else None: leaving alpha where it sits is no push.
+        """
+        if unclamped < alpha and unclamped <= self.alpha_min * (1 + 1e-9):
+            return "alpha_min"
+        if unclamped > alpha and unclamped >= self.alpha_max * (1 - 1e-9):
+            return "alpha_max"
+        return None
 
     @property
     def config(self) -> dict[str, Any]:
@@ -193,151 +302,141 @@ class AlphaController(BaseCallback, ABC):
 
     # --- Callback plumbing ------------------------------------------------------------------------
 
-    def _fresh_state(self) -> dict[str, Any]:
-        return {
-            "kind": type(self).__name__,
-            "epoch": 0,
-            "alpha": None,
-            #: alpha when the controller started (eq. 18's alpha_0)
-            "alpha0": None,
-            "variance": float("nan"),
-            #: The divisor of V: the reference epoch's (variance_scale="relative") or the largest so far
-            #: ("peak"); None until measured
-            "reference": None,
-            "signal": deque(maxlen=self.window),
-            #: The critic's mean return of the same updates ("return" with variance_scale="mean_square")
-            "return_mean": deque(maxlen=self.window),
-            "epoch_start": 0,
-            "episodes": 0,
-            "n_updates_seen": 0,
-            "epochs_in_band": 0,
-            "epochs_at_clamp": 0,
-            "clamp_warned": False,
-        }
-
     def _init_callback(self) -> None:
         self.target = alpha_target(self.model)
         if self.variance_source == "return":
             self.target.update_signal("return", 0)  # raises for a model without a distributional critic
         saved = self.target.controller_state
-        if isinstance(saved, dict) and saved.get("kind") == type(self).__name__:
+        if isinstance(saved, Mapping) and saved.get("kind") == type(self).__name__:
             # Resume: alpha is the model's; epoch, counters, reference and signal window continue
-            self.state = {
-                **self._fresh_state(),
-                **saved,
-                "signal": deque(saved["signal"], maxlen=self.window),
-                "return_mean": deque(saved.get("return_mean", ()), maxlen=self.window),
-            }
+            self.state = ControllerState.from_saved(saved, self.window)
             alpha = self.target.alpha
         else:
-            self.state = self._fresh_state()
+            self.state = ControllerState.fresh(type(self).__name__, self.window)
             alpha = self.initial_alpha if self.initial_alpha is not None else self.target.alpha
-            self.state["epoch_start"] = self.model.num_timesteps
-            self.state["n_updates_seen"] = self.target.n_updates
-        self.state["config"] = self.config
+            self.state.epoch_start = self.model.num_timesteps
+            self.state.n_updates_seen = self.target.n_updates
+        self.state.config = self.config
         # A run that restarted its step counter (reset_num_timesteps=True) starts a new epoch now
-        self.state["epoch_start"] = min(self.state["epoch_start"], self.model.num_timesteps)
-        self.state["n_updates_seen"] = min(self.state["n_updates_seen"], self.target.n_updates)
-        alpha = float(np.clip(alpha, self.alpha_min, self.alpha_max))
-        if self.state["alpha0"] is None:
-            self.state["alpha0"] = alpha
-        self.target.set_alpha(alpha)
-        self.state["alpha"] = alpha
+        self.state.epoch_start = min(self.state.epoch_start, self.model.num_timesteps)
+        self.state.n_updates_seen = min(self.state.n_updates_seen, self.target.n_updates)
+        self.state.alpha = self.clamp(alpha)
+        if self.state.alpha0 is None:
+            self.state.alpha0 = self.state.alpha
+        self.target.set_alpha(self.state.alpha)
         self.target.controller_state = self.state
 
     def _on_step(self) -> bool:
         if self.variance_source == "reward":
             scale = self.target.reward_scale
-            self.state["signal"].extend((scale * np.asarray(self.locals["rewards"], dtype=np.float64)).ravel().tolist())
+            self.state.signal.extend((scale * np.asarray(self.locals["rewards"], dtype=np.float64)).ravel().tolist())
         if self.epoch_length == "episode":
-            self.state["episodes"] += int(np.sum(self.locals["dones"]))
+            self.state.episodes += int(np.sum(self.locals["dones"]))
         return True
 
+    def _on_rollout_end(self) -> None:
+        # Right before train(): collect, then end the epoch if one is due (epochs start with learning)
+        self._collect_updates()
+        if self._in_warmup():
+            self._start_epoch()  # the clock restarts until learning starts
+        elif self._epoch_due() and len(self.state.signal) >= 2:
+            self._end_epoch()
+        # Set alpha before every train(), an epoch's or not: SAC / TQC may run their own dual step
+        self.target.set_alpha(self.state.alpha)
+
     def _collect_updates(self) -> None:
-        """Append the statistics of the updates made since the last call."""
-        n_new = self.target.n_updates - self.state["n_updates_seen"]
-        if n_new <= 0:
+        """Append the statistics of the updates made since the last call (``"reward"`` collects in ``_on_step``)."""
+        n_new = self.target.n_updates - self.state.n_updates_seen
+        if self.variance_source == "reward" or n_new <= 0:
             return
-        self.state["n_updates_seen"] = self.target.n_updates
-        self.state["signal"].extend(self.target.update_signal(self.variance_source, n_new))
+        self.state.n_updates_seen = self.target.n_updates
+        self.state.signal.extend(self.target.update_signal(self.variance_source, n_new))
         if self.variance_source == "return" and self.variance_scale == "mean_square":
-            self.state["return_mean"].extend(self.target.update_signal("return_mean", n_new))
+            self.state.return_mean.extend(self.target.update_signal("return_mean", n_new))
+
+    def _in_warmup(self) -> bool:
+        """Before the first ``train()``: this rollout end is the last one that only collects."""
+        return not self.adjust_during_warmup and self.model.num_timesteps <= self.target.learning_starts
+
+    def _epoch_due(self) -> bool:
+        if self.epoch_length == "episode":
+            return self.state.episodes > 0
+        return self.model.num_timesteps - self.state.epoch_start >= self.epoch_length
+
+    def _start_epoch(self) -> None:
+        self.state.epoch_start = self.model.num_timesteps
+        self.state.episodes = 0
+
+    def _end_epoch(self) -> None:
+        """Measure ``V`` of the window; step alpha by the rule, or measure the reference of ``V`` (its first epoch)."""
+        raw = window_variance(self.variance_source, self.state.signal)
+        self._start_epoch()
+        if self.uses_variance and self.variance_scale in ("relative", "peak"):
+            if self.variance_scale == "relative" and self.state.reference is None:
+                # The reference epoch: measure V_0, leave alpha as it is
+                self.state.reference = max(raw, 1e-12)
+                self.logger.record("adapt/variance_reference", self.state.reference)
+                return
+            if self.variance_scale == "peak":
+                self.state.reference = max(raw, self.state.reference or 1e-12)
+                self.logger.record("adapt/variance_reference", self.state.reference)
+        self._adjust(raw, self.scaled(raw))
 
     def scaled(self, raw: float) -> float:
         """``V`` (``raw``, in the signal's units) on the scale of ``variance_scale`` (relative, peak: reference set)."""
         if not self.uses_variance or self.variance_scale == "absolute":
             return raw
         if self.variance_scale in ("relative", "peak"):
-            return raw / self.state["reference"]
-        second_moment = window_second_moment(self.variance_source, self.state["signal"], self.state["return_mean"])
+            return raw / self.state.reference  # type: ignore[operator]
+        second_moment = window_second_moment(self.variance_source, self.state.signal, self.state.return_mean)
         return raw / max(second_moment, 1e-12)
 
-    def _epoch_due(self) -> bool:
-        if self.epoch_length == "episode":
-            return self.state["episodes"] > 0
-        return self.model.num_timesteps - self.state["epoch_start"] >= self.epoch_length
-
-    def _in_warmup(self) -> bool:
-        """Before the first ``train()``: this rollout end is the last one that only collects."""
-        return not self.adjust_during_warmup and self.model.num_timesteps <= self.target.learning_starts
-
-    def _on_rollout_end(self) -> None:
-        if self.variance_source != "reward":
-            self._collect_updates()
-        if self._in_warmup():
-            # Epochs start with learning: the clock restarts until then
-            self.state.update(epoch_start=self.model.num_timesteps, episodes=0)
-        if self._in_warmup() or not self._epoch_due() or len(self.state["signal"]) < 2:
-            # Re-assert alpha before this train(): SAC / TQC may run their own dual step
-            self.target.set_alpha(self.state["alpha"])
-            return
-        raw = window_variance(self.variance_source, self.state["signal"])
-        self.state.update(episodes=0, epoch_start=self.model.num_timesteps)
-        if self.uses_variance and self.variance_scale == "relative" and self.state["reference"] is None:
-            # The reference epoch: measure V_0, leave alpha as it is
-            self.state["reference"] = max(raw, 1e-12)
-            self.logger.record("adapt/variance_reference", self.state["reference"])
-            return
-        if self.uses_variance and self.variance_scale == "peak":
-            self.state["reference"] = max(raw, self.state["reference"] or 1e-12)
-            self.logger.record("adapt/variance_reference", self.state["reference"])
-        variance = self.scaled(raw)
-        epoch = self.state["epoch"] + 1
-        alpha = self.step(self.state["alpha"], variance, epoch)
-        self.target.set_alpha(alpha)
-        self._count(alpha, variance)
-        self.state.update(alpha=alpha, variance=variance, epoch=epoch)
-        self.logger.record("adapt/alpha", alpha)
-        self.logger.record("adapt/variance", variance)
-        self.logger.record("adapt/variance_raw", raw)
-        self.logger.record("adapt/in_band", float(self.in_band(variance)))
-        self.logger.record("adapt/in_band_fraction", self.state["epochs_in_band"] / epoch)
-        self.logger.record("adapt/at_clamp", float(self.at_clamp(alpha)))
-        self.logger.record("adapt/epoch", epoch)
+    def _adjust(self, raw: float, variance: float) -> None:
+        """One adjustment of alpha by the rule, counted and logged."""
+        epoch, previous = self.state.epoch + 1, self.state.alpha
+        assert previous is not None and self.state.alpha0 is not None  # set when the run started
+        unclamped = self.next_alpha(previous, variance, epoch, self.state.alpha0)
+        alpha = self.clamp(unclamped)
+        self.state.alpha, self.state.variance, self.state.epoch = alpha, variance, epoch
+        self.state.epochs_in_band += int(self.in_band(variance))
+        self._count_clamp_pushes(self.pushed_against_clamp(previous, unclamped), alpha, variance)
+        for key, value in {
+            "alpha": alpha,
+            "variance": variance,
+            "variance_raw": raw,
+            "in_band": float(self.in_band(variance)),
+            "in_band_fraction": self.state.epochs_in_band / epoch,
+            "at_clamp": float(self.at_clamp(alpha)),
+            "epoch": epoch,
+        }.items():
+            self.logger.record(f"adapt/{key}", value)
         if self.verbose >= 1:
             print(f"{type(self).__name__} epoch {epoch}: V={variance:.4g} alpha={alpha:.4g}")
 
-    def _count(self, alpha: float, variance: float) -> None:
-        """Band and clamp counters; warn once per run when alpha sits at a clamp."""
-        self.state["epochs_in_band"] += int(self.in_band(variance))
-        self.state["epochs_at_clamp"] = self.state["epochs_at_clamp"] + 1 if self.at_clamp(alpha) else 0
-        if self.state["epochs_at_clamp"] >= self.clamp_warning_epochs and not self.state["clamp_warned"]:
-            self.state["clamp_warned"] = True
-            bound = "alpha_min" if alpha <= self.alpha_min * (1 + 1e-9) else "alpha_max"
-            warnings.warn(
-                f"{type(self).__name__}: alpha has been at {bound}={alpha:g} for {self.state['epochs_at_clamp']} epochs "
-                f"(V={variance:.3g}, band [{self.v_low:g}, {self.v_high:g}]): the controller is not adapting; check "
-                "the scale of V (variance_scale, the README's V table) or the band",
-                stacklevel=2,
-            )
+    def _count_clamp_pushes(self, bound: str | None, alpha: float, variance: float) -> None:
+        """Count the consecutive epochs in which the rule pushed alpha against a clamp; warn once per run."""
+        self.state.epochs_at_clamp = self.state.epochs_at_clamp + 1 if bound is not None else 0
+        if bound is None or self.state.epochs_at_clamp < self.clamp_warning_epochs or self.state.clamp_warned:
+            return
+        self.state.clamp_warned = True
+        warnings.warn(
+            f"{type(self).__name__}: alpha has been at {bound}={alpha:g} for {self.state.epochs_at_clamp} epochs, the rule "
+            f"pushing it there (V={variance:.3g}, band [{self.v_low:g}, {self.v_high:g}]): the controller is not adapting; "
+            "check the scale of V (variance_scale, the README's V table) or the band",
+            stacklevel=2,
+        )
 
     def _on_training_end(self) -> None:
         # rl-zoo3 calls this twice (and on callbacks a run never started): re-asserting alpha
         # and the state is idempotent
         if getattr(self, "model", None) is None:
             return
-        self.target.set_alpha(self.state["alpha"])
+        self.target.set_alpha(self.state.alpha)  # type: ignore[arg-type]
         self.target.controller_state = self.state
+
+
+#: Arguments every controller has (those of :class:`AlphaController`); :attr:`AlphaController.rule_params` adds the rule's own
+BASE_PARAMS = init_params(AlphaController)
 
 
 def _safe_exp(exponent: float) -> float:
@@ -353,7 +452,6 @@ class LinearDecayAlpha(AlphaController):
     :param kwargs: See :class:`AlphaController`
     """
 
-    rule_params = ("gamma_decay",)
     uses_variance = False
 
     def __init__(self, gamma_decay: float = 1e-3, **kwargs: Any):
@@ -361,7 +459,7 @@ class LinearDecayAlpha(AlphaController):
         self.gamma_decay = gamma_decay
         super().__init__(**kwargs)
 
-    def next_alpha(self, alpha: float, variance: float, epoch: int) -> float:
+    def next_alpha(self, alpha: float, variance: float, epoch: int, alpha0: float) -> float:
         return alpha - self.gamma_decay
 
 
@@ -379,7 +477,6 @@ class ExponentialDecayAlpha(AlphaController):
     :param kwargs: See :class:`AlphaController`
     """
 
-    rule_params = ("decay_rate", "form")
     uses_variance = False
     FORMS = ("plain", "compounding")
 
@@ -391,12 +488,10 @@ class ExponentialDecayAlpha(AlphaController):
         self.form = form
         super().__init__(**kwargs)
 
-    def next_alpha(self, alpha: float, variance: float, epoch: int) -> float:
+    def next_alpha(self, alpha: float, variance: float, epoch: int, alpha0: float) -> float:
         if self.form == "compounding":
             return alpha * _safe_exp(-self.decay_rate * epoch)
-        if self.state["alpha0"] is None:  # the rule used on its own: alpha_0 is the alpha it starts from
-            self.state["alpha0"] = alpha
-        return self.state["alpha0"] * _safe_exp(-self.decay_rate * epoch)
+        return alpha0 * _safe_exp(-self.decay_rate * epoch)
 
 
 class LinearAdaptiveAlpha(AlphaController):
@@ -408,14 +503,12 @@ class LinearAdaptiveAlpha(AlphaController):
     :param kwargs: See :class:`AlphaController`
     """
 
-    rule_params = ("beta",)
-
     def __init__(self, beta: float = 0.01, **kwargs: Any):
         check_non_negative("beta", beta)
         self.beta = beta
         super().__init__(**kwargs)
 
-    def next_alpha(self, alpha: float, variance: float, epoch: int) -> float:
+    def next_alpha(self, alpha: float, variance: float, epoch: int, alpha0: float) -> float:
         if variance < self.v_low:
             return alpha + self.beta * (self.v_low - variance)
         if variance > self.v_high:
@@ -432,14 +525,12 @@ class ExponentialAdaptiveAlpha(AlphaController):
     :param kwargs: See :class:`AlphaController`
     """
 
-    rule_params = ("beta",)
-
     def __init__(self, beta: float = 0.1, **kwargs: Any):
         check_non_negative("beta", beta)
         self.beta = beta
         super().__init__(**kwargs)
 
-    def next_alpha(self, alpha: float, variance: float, epoch: int) -> float:
+    def next_alpha(self, alpha: float, variance: float, epoch: int, alpha0: float) -> float:
         if variance < self.v_low:
             return alpha * _safe_exp(self.beta * (self.v_low - variance))
         if variance > self.v_high:
@@ -457,8 +548,6 @@ class MultiplicativeAlpha(AlphaController):
     :param kwargs: See :class:`AlphaController`
     """
 
-    rule_params = ("beta_decay", "beta_inc")
-
     def __init__(self, beta_decay: float = 0.99, beta_inc: float = 1.01, **kwargs: Any):
         if not is_finite_number(beta_decay) or not 0.0 < beta_decay <= 1.0:
             raise ValueError(f"beta_decay must be in (0, 1], got {beta_decay!r}")
@@ -468,7 +557,7 @@ class MultiplicativeAlpha(AlphaController):
         self.beta_inc = beta_inc
         super().__init__(**kwargs)
 
-    def next_alpha(self, alpha: float, variance: float, epoch: int) -> float:
+    def next_alpha(self, alpha: float, variance: float, epoch: int, alpha0: float) -> float:
         if variance > self.v_high:
             return alpha * self.beta_decay
         if variance < self.v_low:

@@ -5,7 +5,7 @@ adapter for DSAC and one for SB3 ``SAC`` / sb3-contrib ``TQC``.
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import torch as th
@@ -64,10 +64,13 @@ class AlphaTarget(ABC):
 
     @property
     def controller_state(self) -> dict[str, Any] | None:
-        return getattr(self.model, STATE_ATTRIBUTE, None)
+        """The controller state the model carries, as the plain dict that files keep (None if none)."""
+        state = getattr(self.model, STATE_ATTRIBUTE, None)
+        return None if state is None else dict(state)
 
     @controller_state.setter
-    def controller_state(self, state: dict[str, Any]) -> None:
+    def controller_state(self, state: Mapping[str, Any]) -> None:
+        """Hand the model the controller's state (a :class:`~sb3_dsac.callbacks.alpha.ControllerState`)."""
         setattr(self.model, STATE_ATTRIBUTE, state)
 
 
