@@ -30,10 +30,12 @@ DSAC rows read ``hyperparams/dsac.yml``; SAC and TQC rows read rl-zoo3's own pre
 """
 
 import argparse
+import functools
 import json
 import os
 import subprocess
 import sys
+import time
 import zipfile
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -81,6 +83,8 @@ class Protocol:
     #: Protocols that run the same rows with the same settings on other seeds: the report adds a table of each row
     #: with the seeds of all of them pooled
     pooled_with: tuple[str, ...] = ()
+    #: The report's cost table gives the CPU hours each seed took to first evaluate at this return (None: no column)
+    cost_target: float | None = None
 
     @property
     def final_window_start(self) -> int:
@@ -137,6 +141,26 @@ PAPER_ROWS: dict[str, Row] = {
 }
 #: The paper protocols' evaluation and checkpoint cadence (env steps; with 6 envs each lands within 6 steps of these)
 PAPER_CADENCE: dict[str, Any] = dict(eval_freq=25_000, eval_episodes=10, final_window=3, seeds=tuple(range(4)))
+
+#: Issue 26, item 4: an Optuna study through rl-zoo3 (`-optimize`, the `dsac` sampler, TPE, the median pruner), two
+#: workers sharing one journal storage; its result is kept in :data:`STUDY_FILE`, whose best trial the
+#: `tuning-pendulum` protocol replays on seeds the study never used. Cost: about 1 CPU hour for the study.
+TUNING: dict[str, Any] = dict(
+    env="Pendulum-v1", n_trials=30, n_timesteps=5000, n_evaluations=5, eval_episodes=5, n_startup_trials=10, seed=0
+)
+#: The study's trials and its best trial's settings as DSAC hyperparameters (written by ``tune``)
+STUDY_FILE = ROOT / "docs" / "results" / "tuning_pendulum.json"
+
+
+def tuned_rows() -> dict[str, Row]:
+    """The ``dsac-tuned`` row: the best trial of :data:`STUDY_FILE` on top of the preset (none before the study)."""
+    if not STUDY_FILE.is_file():
+        return {}
+    study = json.loads(STUDY_FILE.read_text())
+    best = study["best_trial"]
+    note = f"the study's best trial (#{best['number']}, {best['value']:.1f} in the study) on top of the preset"
+    return {"dsac-tuned": Row("dsac", study["best_hyperparams"], note)}
+
 
 PROTOCOLS: dict[str, Protocol] = {
     # Issue: "each factor switched alone", against the DSAC settings before the fix
@@ -262,11 +286,28 @@ PROTOCOLS: dict[str, Protocol] = {
     # Issue 26, item 1. Cost: 78 ms per rollout step of 6 envs on a slow day, 83 334 steps: ~1.8 CPU hours a run,
     # ~14.5 for the protocol (8 runs)
     "paper-humanoid": Protocol(
-        env="Humanoid-v4", n_timesteps=500_000, budgets=(100_000, 250_000, 500_000), rows=PAPER_ROWS, **PAPER_CADENCE
+        env="Humanoid-v4",
+        n_timesteps=500_000,
+        budgets=(100_000, 250_000, 500_000),
+        rows=PAPER_ROWS,
+        cost_target=1000,
+        **PAPER_CADENCE,
     ),
     # Issue 26, item 2. Cost: 47 ms per rollout step of 6 envs, 166 667 steps: ~2.2 CPU hours a run, ~17.4 in all
     "paper-swimmer": Protocol(
-        env="Swimmer-v4", n_timesteps=1_000_000, budgets=(250_000, 500_000, 1_000_000), rows=PAPER_ROWS, **PAPER_CADENCE
+        env="Swimmer-v4",
+        n_timesteps=1_000_000,
+        budgets=(250_000, 500_000, 1_000_000),
+        rows=PAPER_ROWS,
+        cost_target=50,
+        **PAPER_CADENCE,
+    ),
+    # Issue 26, item 4: the study's best settings against the preset, on seeds 10-19 (the study trains unseeded
+    # models on seed 0's envs). Cost: ~20 runs of 2-3 CPU minutes
+    "tuning-pendulum": Protocol(
+        **{**PENDULUM, "seeds": tuple(range(10, 20))},
+        budgets=(2000, 4000, 6000, 10_000),
+        rows={"dsac": Row("dsac", note="DSAC, rl-zoo3 preset (the study's starting point)"), **tuned_rows()},
     ),
     # Issue 26, item 3: the used-by line at one update per env step. Cost at 63 (DSAC), 48 (SAC) and 66 (TQC) ms per
     # step: ~4.4, 3.3 and 4.6 CPU hours a run, ~37 for the protocol (9 runs)
@@ -278,6 +319,7 @@ PROTOCOLS: dict[str, Protocol] = {
         eval_episodes=10,
         budgets=(100_000, 175_000, 250_000),
         final_window=3,
+        cost_target=2000,
         rows={
             "dsac": Row(
                 "dsac",
@@ -377,10 +419,11 @@ def monitor_episodes(run: Path, n_timesteps: int, checkpoint_freq: int) -> dict[
     return dict(end_step=ends, returns=returns)
 
 
-def archive_run(folder: Path, protocol: str, row: str, seed: int, commit: str) -> Path:
+def folder_record(folder: Path, protocol: str, row: str, seed: int, commit: str) -> dict[str, Any]:
     """
-    Copy a finished run's ``evaluations.npz`` into the archive as JSON (steps, returns, lengths,
-    commit), with its training episodes (:func:`monitor_episodes`) when its monitor CSV is there.
+    The archive record of a finished run in ``folder``: its ``evaluations.npz`` (steps, returns, lengths), the
+    commit, the training episodes, and grid_point's trace (alpha, V and CPU seconds over the run) when it has one.
+    The training episodes are the trace's (every env) or else :func:`monitor_episodes`' (env 0's monitor CSV).
     """
     run = run_folder(folder, protocol, row, seed)
     data = np.load(run / "evaluations.npz")
@@ -390,15 +433,19 @@ def archive_run(folder: Path, protocol: str, row: str, seed: int, commit: str) -
     )  # fmt: skip
     episodes = monitor_episodes(run, PROTOCOLS[protocol].n_timesteps, PROTOCOLS[protocol].checkpoint_freq)
     if (run / "trace.json").is_file():
-        # grid_point's trace: alpha, V and CPU seconds over the run, and every env's training episodes
         trace = json.loads((run / "trace.json").read_text())
-        episodes = trace.pop("train_episodes")
+        episodes = trace["train_episodes"]
         record["trace"] = trace["records"]
     if episodes is not None:
         record["train_episodes"] = episodes
+    return record
+
+
+def archive_run(folder: Path, protocol: str, row: str, seed: int, commit: str) -> Path:
+    """Write a finished run's :func:`folder_record` into the archive as JSON."""
     path = archive_file(protocol, row, seed)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(record) + "\n")
+    path.write_text(json.dumps(folder_record(folder, protocol, row, seed, commit)) + "\n")
     return path
 
 
@@ -473,37 +520,73 @@ def points(protocols: list[str], rows: list[str] | None, seeds: list[int] | None
     return todo
 
 
+def run_record(folder: Path | None, protocol: str, row: str, seed: int) -> dict[str, Any] | None:
+    """
+    A finished run's record (:func:`folder_record` from ``folder``, else the archive's); None if unfinished.
+    ``folder`` None: the archive's only (the results pages, which a rerun must reproduce anywhere).
+    """
+    if folder is not None and has_final_model(folder, protocol, row, seed):
+        run = run_folder(folder, protocol, row, seed)
+        return _cached_record(folder, protocol, row, seed, (run / "evaluations.npz").stat().st_mtime_ns)
+    path = archive_file(protocol, row, seed)
+    if path.is_file():
+        return _cached_archive(path, path.stat().st_mtime_ns)
+    return None
+
+
+@functools.lru_cache(maxsize=4096)
+def _cached_record(folder: Path, protocol: str, row: str, seed: int, _mtime: int) -> dict[str, Any]:
+    return folder_record(folder, protocol, row, seed, commit="")
+
+
+@functools.lru_cache(maxsize=4096)
+def _cached_archive(path: Path, _mtime: int) -> dict[str, Any]:
+    return json.loads(path.read_text())
+
+
 def evaluations(folder: Path, protocol: str, row: str, seed: int) -> tuple[np.ndarray, np.ndarray] | None:
     """Evaluation steps and mean returns of a finished run (from ``folder``, else the archive); None if unfinished."""
-    if has_final_model(folder, protocol, row, seed):
-        data = np.load(run_folder(folder, protocol, row, seed) / "evaluations.npz")
-        return data["timesteps"], data["results"].mean(axis=1)
-    if archive_file(protocol, row, seed).is_file():
-        record = json.loads(archive_file(protocol, row, seed).read_text())
-        return np.array(record["timesteps"]), np.array(record["results"]).mean(axis=1)
-    return None
+    record = run_record(folder, protocol, row, seed)
+    if record is None:
+        return None
+    return np.array(record["timesteps"]), np.array(record["results"]).mean(axis=1)
 
 
 def training_episodes(folder: Path, protocol: str, row: str, seed: int) -> dict[str, list[Any]] | None:
-    """A finished run's training episodes (:func:`monitor_episodes`, from ``folder``, else the archive); None if not kept."""
-    spec = PROTOCOLS[protocol]
-    if has_final_model(folder, protocol, row, seed):
-        return monitor_episodes(run_folder(folder, protocol, row, seed), spec.n_timesteps, spec.checkpoint_freq)
-    if archive_file(protocol, row, seed).is_file():
-        return json.loads(archive_file(protocol, row, seed).read_text()).get("train_episodes")
-    return None
+    """A finished run's training episodes (from ``folder``, else the archive); None if not kept."""
+    record = run_record(folder, protocol, row, seed)
+    return None if record is None else record.get("train_episodes")
+
+
+def trace(folder: Path, protocol: str, row: str, seed: int) -> list[dict[str, Any]] | None:
+    """A finished run's trace (grid_point's records of alpha, V and CPU seconds); None if unfinished or not kept."""
+    record = run_record(folder, protocol, row, seed)
+    return None if record is None else record.get("trace")
+
+
+def at_budget(steps: np.ndarray, budget: int, eval_freq: int) -> int | None:
+    """
+    The index of the evaluation at ``budget`` env steps, None if there is none. With ``n_envs`` envs rl-zoo3
+    evaluates every ``eval_freq // n_envs`` rollout steps, so an evaluation lands up to a few ``n_envs`` steps
+    before a multiple of ``eval_freq``: the nearest one within 1 % of ``eval_freq`` counts.
+    """
+    if not len(steps):
+        return None
+    index = int(np.argmin(np.abs(np.asarray(steps) - budget)))
+    return index if abs(int(steps[index]) - budget) <= eval_freq // 100 else None
 
 
 def scores_at(folder: Path, protocol: str, row: str, budget: int) -> np.ndarray:
-    """Each finished seed's evaluation return at ``budget`` env steps."""
+    """Each finished seed's evaluation return at ``budget`` env steps (:func:`at_budget`)."""
     values = []
     for seed in PROTOCOLS[protocol].seeds:
         run = evaluations(folder, protocol, row, seed)
         if run is None:
             continue  # running or not started: only whole runs count
         steps, returns = run
-        if budget in steps:
-            values.append(float(returns[list(steps).index(budget)]))
+        index = at_budget(steps, budget, PROTOCOLS[protocol].eval_freq)
+        if index is not None:
+            values.append(float(returns[index]))
     return np.array(values)
 
 
@@ -576,9 +659,11 @@ def report(folder: Path, protocol: str, output: Path) -> str:
     """Markdown tables (IQM [95 % CI], median, min, seeds) and the sample-efficiency figure of one protocol."""
     spec = PROTOCOLS[protocol]
     lines = [f"### {protocol}: {spec.env}, {spec.n_timesteps:,} steps, seeds {list(spec.seeds)}", ""]
-    if not any(is_finished(folder, source, row, seed) for source, row, _ in table_rows(protocol) for seed in spec.seeds):
+    finished = [run_record(folder, s, row, seed) for s, row, _ in table_rows(protocol) for seed in PROTOCOLS[s].seeds]
+    if not any(finished):
         rows = ", ".join(row for _, row, _ in table_rows(protocol))
         return "\n".join([*lines, f"No run finished yet (rows: {rows}; `list` says where each stands).", ""]) + "\n"
+    lines += status_lines(folder, protocol)
     window, first_of_window = spec.final_window, spec.final_window_start
     columns = [f"{b:,} steps" for b in spec.budgets]
     columns += [f"mean of {first_of_window:,}-{spec.n_timesteps:,}"] if window > 1 else []
@@ -605,8 +690,13 @@ def report(folder: Path, protocol: str, output: Path) -> str:
         lines += [training_table(folder, protocol), ""]
     if spec.pooled_with:
         lines += [pooled_table(folder, protocol), ""]
+    lines += [table, ""] if (table := cost_table(folder, protocol)) else []
     plot_curves(folder, protocol, output / f"learning_{protocol}.png")
     lines.append(f"![{protocol}](learning_{protocol}.png)")
+    if table := trace_table(folder, protocol):
+        lines += ["", table]
+    if plot_traces(folder, protocol, output / f"learning_{protocol}_alpha.png"):
+        lines += ["", f"![{protocol}: alpha and V](learning_{protocol}_alpha.png)"]
     return "\n".join(lines) + "\n"
 
 
@@ -733,20 +823,400 @@ def plot_curves(folder: Path, protocol: str, path: Path) -> None:
     plt.close(fig)
 
 
+def cpu_at(records: list[dict[str, Any]], step: float) -> float:
+    """The CPU seconds a run had taken at ``step`` env steps, interpolated between its trace's records."""
+    steps = [0, *(r["step"] for r in records)]
+    seconds = [0.0, *(r["cpu_seconds"] for r in records)]
+    return float(np.interp(step, steps, seconds))
+
+
+def cost_table(folder: Path, protocol: str) -> str:
+    """
+    What each row's runs cost, from their traces: CPU hours per run, env steps per CPU second, and (with the
+    protocol's ``cost_target``) the CPU hours until a seed's evaluation first reached that return.
+    """
+    spec = PROTOCOLS[protocol]
+    target = spec.cost_target
+    columns = ["CPU hours per run: median [min, max]", "env steps per CPU second"]
+    columns += [f"CPU hours to a first evaluation >= {target:g}: median (seeds that got there)"] if target else []
+    lines = ["| row | " + " | ".join(columns) + " | seeds with a trace |", "|" + "---|" * (len(columns) + 2)]
+    for source, row, _ in table_rows(protocol):
+        hours, rates, reached, traced = [], [], [], 0
+        for seed in PROTOCOLS[source].seeds:
+            records, run = trace(folder, source, row, seed), evaluations(folder, source, row, seed)
+            if not records or run is None:
+                continue
+            traced += 1
+            total = records[-1]["cpu_seconds"]
+            hours.append(total / 3600)
+            rates.append(records[-1]["step"] / total)
+            if target is not None:
+                steps, returns = run
+                first = np.flatnonzero(returns >= target)
+                if len(first):
+                    reached.append(cpu_at(records, float(steps[first[0]])) / 3600)
+        if not traced:
+            continue
+        cells = [f"{np.median(hours):.2f} [{min(hours):.2f}, {max(hours):.2f}]", f"{np.median(rates):.1f}"]
+        if target is not None:
+            cells.append(f"{np.median(reached):.2f} ({len(reached)} of {traced})" if reached else f"- (0 of {traced})")
+        lines.append(f"| {row_label(protocol, source, row)} | " + " | ".join(cells) + f" | {traced} |")
+    if len(lines) == 2:
+        return ""
+    lines += ["", "CPU seconds are the run process's own (`time.process_time`, one thread), evaluations included."]
+    return "\n".join(lines)
+
+
+#: The longest budget the controllers had run on Humanoid-v4 and Swimmer-v4 before the paper protocols: the trace
+#: table asks whether the controller still adapts after it
+ADAPT_CHECK_FROM = 60_000
+
+
+def controller_defaults() -> tuple[float, float]:
+    """``alpha_min`` and ``alpha_max`` of the alpha controllers' signature (the Table 2 preset leaves both)."""
+    import inspect
+
+    from sb3_dsac.callbacks import AlphaController
+
+    parameters = inspect.signature(AlphaController.__init__).parameters
+    return parameters["alpha_min"].default, parameters["alpha_max"].default
+
+
+def trace_table(folder: Path, protocol: str) -> str:
+    """
+    Per seed of the rows driven by an alpha controller: alpha at the budgets, the epochs whose ``V`` was in the
+    band, the epochs after :data:`ADAPT_CHECK_FROM` steps with alpha at a clamp, and the last step alpha moved.
+    """
+    spec = PROTOCOLS[protocol]
+    alpha_min, alpha_max = controller_defaults()
+    lines = [
+        "| row | seed | alpha at " + " / ".join(f"{b:,}" for b in spec.budgets) + " | epochs | V in the band: all epochs"
+        f" / after {ADAPT_CHECK_FROM:,} | epochs after {ADAPT_CHECK_FROM:,} with alpha at a clamp | alpha last moved at |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for source, row, _ in table_rows(protocol):
+        for seed in PROTOCOLS[source].seeds:
+            records = [r for r in trace(folder, source, row, seed) or [] if "V" in r]
+            if not records:
+                continue
+            steps = np.array([r["step"] for r in records])
+            alphas = np.array([r["alpha"] for r in records])
+            in_band = np.array([r["in_band"] for r in records])
+            late = steps > ADAPT_CHECK_FROM
+            clamped = (alphas <= alpha_min * (1 + 1e-6)) | (alphas >= alpha_max * (1 - 1e-6))
+            moved = np.flatnonzero(np.abs(np.diff(np.log(alphas))) > 1e-6)
+            at = [f"{alphas[min(np.searchsorted(steps, b), len(steps) - 1)]:.3g}" for b in spec.budgets]
+            cells = [
+                row_label(protocol, source, row), str(seed), " / ".join(at), str(int(records[-1]["epoch"])),
+                f"{in_band.mean():.0%} / {in_band[late].mean():.0%}" if late.any() else f"{in_band.mean():.0%} / -",
+                f"{clamped[late].mean():.0%}" if late.any() else "-",
+                f"{int(steps[moved[-1] + 1]):,}" if len(moved) else "never",
+            ]  # fmt: skip
+            lines.append("| " + " | ".join(cells) + " |")
+    if len(lines) == 2:
+        return ""
+    lines += [
+        "",
+        f"One record per {spec.eval_freq // 25:,} env steps or so (grid_point's trace, about one per controller epoch);"
+        f" a clamp is alpha_min = {alpha_min:g} or alpha_max = {alpha_max:g}.",
+    ]
+    return "\n".join(lines)
+
+
+def plot_traces(folder: Path, protocol: str, path: Path) -> bool:
+    """alpha over env steps for every traced run, and V with the band for the controller's rows; False if none."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [
+        (source, row, seed, records)
+        for source, row, _ in table_rows(protocol)
+        for seed in PROTOCOLS[source].seeds
+        if (records := trace(folder, source, row, seed))
+    ]
+    if not runs:
+        return False
+    with_v = any("V" in r for *_, records in runs for r in records)
+    fig, axes = plt.subplots(2 if with_v else 1, 1, figsize=(10, 7 if with_v else 4), sharex=True, squeeze=False)
+    colours = dict(zip(dict.fromkeys(row for _, row, *_ in runs), plt.get_cmap("tab10").colors, strict=False))
+    labelled: set[str] = set()
+    for source, row, _seed, records in runs:
+        label = None if row in labelled else row_label(protocol, source, row)
+        labelled.add(row)
+        steps = [r["step"] for r in records]
+        axes[0, 0].plot(steps, [r["alpha"] for r in records], color=colours[row], lw=1, alpha=0.8, label=label)
+        v_records = [r for r in records if "V" in r]
+        if with_v and v_records:
+            v_steps, v = [r["step"] for r in v_records], [r["V"] for r in v_records]
+            axes[1, 0].plot(v_steps, v, color=colours[row], lw=1, alpha=0.8, label=label)
+    axes[0, 0].set_yscale("log")
+    axes[0, 0].set_ylabel("alpha")
+    axes[0, 0].legend(fontsize=8, frameon=False)
+    axes[0, 0].set_title(f"{PROTOCOLS[protocol].env}: alpha (and V) of every seed over the run")
+    if with_v:
+        axes[1, 0].set_yscale("log")
+        axes[1, 0].axhspan(0.05, 0.5, color="grey", alpha=0.15, label="band [0.05, 0.5]")
+        axes[1, 0].set_ylabel("V (critic-loss variance, relative)")
+        axes[1, 0].legend(fontsize=8, frameon=False)
+    axes[-1, 0].set_xlabel("env steps")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
+def status_lines(folder: Path, protocol: str) -> list[str]:
+    """One line per run of ``protocol`` that is not finished (``list`` says how far each has got)."""
+    spec = PROTOCOLS[protocol]
+    left = [
+        f"- {row} seed {seed}" for seed in spec.seeds for row in spec.rows if run_record(folder, protocol, row, seed) is None
+    ]
+    if not left:
+        return []
+    total = len(spec.seeds) * len(spec.rows)
+    return [f"**In progress**: {total - len(left)} of {total} runs finished. Not finished yet:", "", *left, ""]
+
+
+@dataclass(frozen=True)
+class Claim:
+    """A results page's claim: row ``a`` of ``protocol`` against row ``b`` over the protocol's final window."""
+
+    text: str
+    protocol: str
+    a: str
+    b: str
+    #: What the source reads, for scale (the paper's figure, rl-zoo3's published score), or ""
+    anchor: str = ""
+    #: ``b``'s protocol, when the compared row comes from another protocol (same env and budget)
+    b_protocol: str = ""
+
+
+def verdict(folder: Path, claim: Claim) -> tuple[str, str, str]:
+    """
+    ``a``'s and ``b``'s IQM [95 % CI] cells and the verdict: reproduced (``a``'s interval above ``b``'s), not
+    reproduced at this budget (below), inconclusive (the intervals overlap), or in progress (seeds missing).
+    Each seed scores its mean over the protocol's final window.
+    """
+    spec = PROTOCOLS[claim.protocol]
+    b_protocol = claim.b_protocol or claim.protocol
+    a, b = final_scores(folder, claim.protocol, claim.a), final_scores(folder, b_protocol, claim.b)
+    cells = iqm_cell(a), iqm_cell(b)
+    missing = (len(spec.seeds) - len(a), len(PROTOCOLS[b_protocol].seeds) - len(b))
+    if any(missing):
+        done = f"{len(a)} of {len(spec.seeds)} and {len(b)} of {len(PROTOCOLS[b_protocol].seeds)} seeds"
+        return (*cells, f"in progress ({done} finished)")
+    (_, a_low, a_high), (_, b_low, b_high) = iqm_with_ci(a), iqm_with_ci(b)
+    if a_low > b_high:
+        return (*cells, "reproduced")
+    if a_high < b_low:
+        return (*cells, "not reproduced at this budget")
+    return (*cells, "inconclusive (intervals overlap)")
+
+
+def claims_table(folder: Path, claims: tuple[Claim, ...]) -> str:
+    lines = [
+        "| claim | protocol | a | b | a: IQM [95 % CI] | b: IQM [95 % CI] | verdict | for scale |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for claim in claims:
+        spec = PROTOCOLS[claim.protocol]
+        where = f"`{claim.protocol}` ({spec.env}, {spec.n_timesteps:,} steps)"
+        b = row_label(claim.protocol, claim.b_protocol or claim.protocol, claim.b)
+        cells = [claim.text, where, claim.a, b, *verdict(folder, claim), claim.anchor or "-"]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "Each seed scores its mean deterministic evaluation return over its protocol's last evaluations (the"
+        " final-window column of the protocol's table); a claim is reproduced when a's 95 % stratified-bootstrap"
+        " interval lies above b's, not reproduced when it lies below, inconclusive when they overlap.",
+    ]
+    return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class Page:
+    """A results page of ``docs/results/``: its text, its claims and its protocols, all written by ``report --page``."""
+
+    title: str
+    #: What the page measures and how to read it (no numbers: those are generated)
+    preamble: str
+    protocols: tuple[str, ...]
+    claims: tuple[Claim, ...] = ()
+
+
+def mujoco_claims(protocol: str) -> tuple[Claim, ...]:
+    """DSAC against SAC and against TQC on one protocol of the learning benchmark."""
+    return tuple(Claim(f"DSAC learns at least as well as {b.upper()}", protocol, "dsac", b) for b in ("sac", "tqc"))
+
+
+PAGES: dict[str, Page] = {
+    "learning": Page(
+        title="Learning benchmark: DSAC next to SB3 SAC and sb3-contrib TQC at equal env steps",
+        preamble=(
+            "Each algorithm runs with its rl-zoo3 preset (DSAC's from `hyperparams/dsac.yml`, SAC's and TQC's from"
+            " rl-zoo3's own files or `benchmarks/hyperparams/`), deterministic evaluation on a separate env, scored"
+            " with rliable: interquartile mean (IQM) over seeds and its 95 % stratified-bootstrap confidence interval."
+            " DSAC's MuJoCo preset takes SAC's 2 x 256 ReLU nets; `dsac-t-nets` rows keep the runs of the preset"
+            " before it, with DSAC-T's 3 x 256 GELU nets. Those nets were chosen on `hopper`'s seeds 0-4, so"
+            " `hopper-heldout` runs the same rows on seeds 5-9."
+        ),
+        protocols=("pendulum", "idp", "hopper", "hopper-heldout"),
+        claims=sum((mujoco_claims(p) for p in ("pendulum", "idp", "hopper", "hopper-heldout")), ()),
+    ),
+    "paper": Page(
+        title="The paper's tasks: Humanoid-v4 and Swimmer-v4",
+        preamble=(
+            "`paper-humanoid` and `paper-swimmer` run the paper's Table 2 preset of `hyperparams/dsac.yml` as shipped"
+            " (6 envs, one update per rollout step of all six, 5 x 256 GELU nets) with its exponential"
+            " variance-adaptive controller, next to the DSAC-T baseline (the same preset without the controller:"
+            " automatic alpha), on the paper's four seeds, at 500 000 (Humanoid) and 1 000 000 (Swimmer) env steps"
+            " where the paper trains 1.5e6. `humanoid` runs the package's headline line,"
+            ' `DSAC("MlpPolicy", "Humanoid-v4")` with the class defaults (and rl-zoo3\'s 10 000-step warm-up), next to'
+            " SB3 SAC and sb3-contrib TQC with rl-zoo3's Humanoid presets, at one update per env step."
+            " `tuning-pendulum` replays the best trial of an Optuna study (`python benchmarks/learning.py tune`) against"
+            " the preset on seeds the study never used. The anchors are the paper's Figures 2-3 and rl-zoo3's"
+            " published scores, at other budgets: for scale, not for the verdicts."
+        ),
+        protocols=("paper-humanoid", "paper-swimmer", "humanoid", "tuning-pendulum"),
+        claims=(
+            Claim(
+                "Exponential variance-adaptive alpha beats the DSAC-T baseline",
+                "paper-swimmer",
+                "exp-adaptive",
+                "dsac-t",
+                "paper, Fig. 3: about 150 against about 75 at 1.5e6 steps",
+            ),
+            Claim(
+                "Exponential variance-adaptive alpha beats the DSAC-T baseline",
+                "paper-humanoid",
+                "exp-adaptive",
+                "dsac-t",
+                "paper, Fig. 2: a higher asymptote at 1.5e6 steps",
+            ),
+            Claim(
+                'DSAC("MlpPolicy", "Humanoid-v4") learns at least as well as SAC',
+                "humanoid",
+                "dsac",
+                "sac",
+                "rl-zoo3: SAC 6 232 at 2e6 steps",
+            ),
+            Claim(
+                'DSAC("MlpPolicy", "Humanoid-v4") learns at least as well as TQC',
+                "humanoid",
+                "dsac",
+                "tqc",
+                "rl-zoo3: TQC 7 239 at 2e6 steps",
+            ),
+            Claim(
+                "The tuned settings learn at least as well as the preset on unseen seeds",
+                "tuning-pendulum",
+                "dsac-tuned",
+                "dsac",
+            ),
+        ),
+    ),
+}
+
+
+def page_text(name: str, output: Path) -> str:
+    """
+    A results page from the archive alone (runs in no folder count), with its figures written to ``output``:
+    title, preamble, the claims' verdicts, the rerun commands and each protocol's report. A rerun of
+    ``report --page NAME`` reproduces it byte for byte.
+    """
+    page = PAGES[name]
+    protocols = " ".join(page.protocols)
+    lines = [f"# {page.title}", "", page.preamble, ""]
+    if page.claims:
+        lines += ["## The claims", "", claims_table(None, page.claims), ""]
+    lines += [
+        "## Rerun",
+        "",
+        f"- the runs (finished runs are skipped, interrupted ones resume from their checkpoints):"
+        f" `python benchmarks/learning.py run --protocols {protocols} --workers 2 -f logs/learning`",
+        f"- copy finished runs into the archive: `python benchmarks/learning.py collect --protocols {protocols}"
+        " -f logs/learning`",
+        f"- this page, from the archive: `python benchmarks/learning.py report --page {name}`",
+        "",
+        "## The protocols",
+        "",
+    ]
+    sections = [report(None, protocol, output) for protocol in page.protocols]  # type: ignore[arg-type]
+    return "\n".join(lines) + "\n".join(sections)
+
+
+def study_command(folder: Path) -> list[str]:
+    """One worker of :data:`TUNING`'s study: ``python -m sb3_dsac.train`` (rl-zoo3's train with ``--algo dsac``)."""
+    spec, study = TUNING, folder / "tuning-pendulum" / "study"
+    return [
+        sys.executable, "-m", "sb3_dsac.train", "--algo", "dsac", "--env", spec["env"], "-optimize",
+        "--n-trials", str(spec["n_trials"]), "--max-total-trials", str(spec["n_trials"]), "--n-jobs", "1",
+        "--sampler", "tpe", "--pruner", "median", "--n-startup-trials", str(spec["n_startup_trials"]),
+        "-n", str(spec["n_timesteps"]), "--n-evaluations", str(spec["n_evaluations"]),
+        "--eval-episodes", str(spec["eval_episodes"]), "--seed", str(spec["seed"]), "--num-threads", "1",
+        "--storage", str(study / "study.log"), "--study-name", f"dsac-{spec['env']}", "-f", str(study / "runs"),
+        "--no-optim-plots",
+    ]  # fmt: skip
+
+
+def tune(folder: Path, workers: int) -> Path:
+    """
+    Run :data:`TUNING`'s study with ``workers`` processes on one journal storage (a rerun tops the study up to its
+    trials), then write :data:`STUDY_FILE`: every trial (number, state, value, params) and the best one's settings.
+    """
+    import optuna
+
+    from sb3_dsac.zoo import convert_dsac_params
+
+    command = study_command(folder)
+    storage = Path(command[command.index("--storage") + 1])
+    storage.parent.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
+    processes = []
+    for worker in range(workers):
+        with open(storage.parent / f"worker{worker}.log", "a") as log:
+            processes.append(subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env))
+        time.sleep(10)  # the first worker creates the study
+    codes = [process.wait() for process in processes]
+    if any(codes):
+        raise SystemExit(f"a study worker failed ({codes}); see {storage.parent}/worker*.log")
+    backend = optuna.storages.journal.JournalFileBackend(str(storage))
+    study = optuna.load_study(
+        study_name=command[command.index("--study-name") + 1], storage=optuna.storages.JournalStorage(backend)
+    )
+    best = study.best_trial
+    record = dict(
+        study=study.study_name, command=" ".join(command[1:]), **TUNING,
+        trials=[dict(number=t.number, state=t.state.name, value=t.value, params=t.params) for t in study.trials],
+        best_trial=dict(number=best.number, value=best.value, params=best.params),
+        best_hyperparams=convert_dsac_params(best.params),
+    )  # fmt: skip
+    STUDY_FILE.write_text(json.dumps(record, indent=1) + "\n")
+    return STUDY_FILE
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("command", choices=("run", "report", "list", "collect"))
+    parser.add_argument("command", choices=("run", "report", "list", "collect", "tune"))
     parser.add_argument("--protocols", nargs="+", default=["pendulum", "idp", "hopper"], choices=list(PROTOCOLS))
     parser.add_argument("--rows", nargs="+", default=None, help="only these rows")
     parser.add_argument("--seeds", nargs="+", type=int, default=None, help="only these seeds")
     parser.add_argument("-f", "--folder", default="logs/learning")
     parser.add_argument("-o", "--output", default="docs/results")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument(
+        "--page", default=None, choices=list(PAGES), help="report: write the results page <output>/<page>.md (archive only)"
+    )
     parser.add_argument("--markdown", default=None, help="report: also write the tables to <output>/<this name>")
     parser.add_argument("--title", default="Learning benchmark", help="report: the heading of the markdown file")
     parser.add_argument("--preamble", default="", help="report: text under the heading (what ran, on which commit)")
     parser.add_argument("--commit", default=None, help="collect: the commit the runs ran on (default: this checkout's)")
     args = parser.parse_args(argv)
+    if args.command == "report" and args.page and (args.markdown or args.title != parser.get_default("title")):
+        parser.error("--page writes its own file and title: drop --markdown and --title")
     folder = Path(args.folder)
     todo = points(args.protocols, args.rows, args.seeds)
     if args.command == "list":
@@ -769,6 +1239,13 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{len(left) - len(failed)} of {len(left)} runs finished" + (f"; failed: {failed}" if failed else ""))
         if failed:
             raise SystemExit(1)
+    elif args.command == "tune":
+        print("wrote", tune(folder, args.workers))
+    elif args.page:
+        path = Path(args.output) / f"{args.page}.md"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(page_text(args.page, path.parent))
+        print(f"wrote {path}")
     else:
         output = Path(args.output)
         output.mkdir(parents=True, exist_ok=True)
