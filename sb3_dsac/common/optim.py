@@ -7,12 +7,15 @@ per-parameter checks, grouping the tensors by device and dtype) before it reache
 ``torch._fused_adam_``, which does the work; on a 2 x 256 Humanoid update that is about 2 % of it.
 :func:`optimizer_step` calls the same kernel on the same state with the same arguments, so the result
 is bitwise the one of ``optimizer.step()``, and falls back to ``optimizer.step()`` for anything else.
+The private torch APIs it needs (the kernel, the hook registries) are reached through
+:mod:`sb3_dsac.common.torch_private`; without them it takes ``optimizer.step()`` too.
 """
 
 from typing import Any
 
 import torch as th
-from torch.optim import optimizer as torch_optimizer
+
+from sb3_dsac.common import torch_private
 
 #: The optimiser classes whose fused step :func:`optimizer_step` runs itself (exact types: a subclass may change step)
 FUSED_ADAM_TYPES = (th.optim.Adam, th.optim.AdamW)
@@ -24,11 +27,9 @@ def runs_fused_adam_directly(optimizer: th.optim.Optimizer) -> bool:
     ``fused=True`` on real parameters of one device, without step hooks, a GradScaler's attributes or
     the ``capturable``/``differentiable`` modes.
     """
-    if type(optimizer) not in FUSED_ADAM_TYPES:
+    if type(optimizer) not in FUSED_ADAM_TYPES or not torch_private.has_fused_adam():
         return False
-    if optimizer._optimizer_step_pre_hooks or optimizer._optimizer_step_post_hooks:
-        return False
-    if torch_optimizer._global_optimizer_pre_hooks or torch_optimizer._global_optimizer_post_hooks:
+    if torch_private.has_step_hooks(optimizer):
         return False
     if getattr(optimizer, "grad_scale", None) is not None or getattr(optimizer, "found_inf", None) is not None:
         return False  # a GradScaler's unscaling
@@ -68,9 +69,9 @@ def _fused_steps(groups: list[tuple[dict[str, Any], list[th.Tensor], list[dict[s
             continue
         steps = [state["step"] for state in states]
         amsgrad = group["amsgrad"]
-        kernel = th._fused_adamw_ if group.get("decoupled_weight_decay", False) else th._fused_adam_
+        kernel = torch_private.fused_adam_kernel(group.get("decoupled_weight_decay", False))
         beta1, beta2 = group["betas"]
-        th._foreach_add_(steps, 1)
+        torch_private.add_(steps, 1)
         kernel(
             params,
             [p.grad for p in params],

@@ -19,6 +19,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayB
 from stable_baselines3.common.utils import get_parameters_by_name
 
 from sb3_dsac.callbacks import make_alpha_controller
+from sb3_dsac.common import torch_private
 from sb3_dsac.common.buffers import DSACReplayBuffer
 from sb3_dsac.common.checks import is_finite_number, is_non_negative_int, is_positive_int, is_positive_number
 from sb3_dsac.common.critic_types import CRITIC_TYPES, check_critic_type
@@ -625,9 +626,9 @@ class DSAC(OffPolicyAlgorithm):
     def _update_target(self) -> None:
         """Polyak update of the target critics: ``target <- (1 - tau) target + tau online``."""
         with th.no_grad():
-            th._foreach_lerp_(self._critic_target_parameters, self._critic_parameters, self.tau)
+            torch_private.lerp_(self._critic_target_parameters, self._critic_parameters, self.tau)
             if self.batch_norm_stats:
-                th._foreach_copy_(self.batch_norm_stats_target, self.batch_norm_stats)
+                torch_private.copy_(self.batch_norm_stats_target, self.batch_norm_stats)
 
     def _record_stats(self, critic_stats: np.ndarray, actor_stats: np.ndarray | None) -> None:
         """Check, log the means over this ``train()`` call and extend :attr:`update_stats` (one host sync)."""
