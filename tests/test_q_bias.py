@@ -73,3 +73,24 @@ def test_the_meter_runs_during_training_of_each_algorithm(tmp_path, algo):
     saved = np.load(tmp_path / "q_bias.npz")
     np.testing.assert_array_equal(saved["arr_0"], [100, 200])
     assert np.all(np.isfinite(saved["arr_1"])) and np.all(saved["arr_2"] >= 0)
+
+
+class ThreeStepsWideActions(ThreeSteps):
+    """ThreeSteps with actions bounded by +-2: log pi in its units is SB3's minus log 2."""
+
+    action_space = gym.spaces.Box(-2.0, 2.0, shape=(1,), dtype=np.float32)
+
+
+def test_the_meter_reads_log_pi_in_the_models_entropy_units(silent_logger):
+    alpha, gamma, shift = 0.5, 0.9, -np.log(2.0)
+    biases = {}
+    for units in ("squashed", "env"):
+        model = DSAC("MlpPolicy", ThreeStepsWideActions(), gamma=gamma, ent_coef=alpha, entropy_units=units, **TINY)
+        model.set_logger(silent_logger)
+        meter = QBiasCallback(ThreeStepsWideActions(), n_episodes=1)
+        meter.init_callback(model)
+        th.manual_seed(3)
+        biases[units] = meter.evaluate()
+    # G_t holds -alpha gamma^k log pi for k >= 1: shifted by -alpha shift sum_k gamma^k, so Q - G by +alpha shift ...
+    expected = alpha * shift * np.array([gamma + gamma**2, gamma, 0.0])
+    np.testing.assert_allclose(biases["env"] - biases["squashed"], expected, atol=1e-5)

@@ -534,7 +534,7 @@ class DSAC(OffPolicyAlgorithm):
 
     @property
     def _actor_phase(self) -> int:
-        """The first update (counted from 0) that steps the actor: ``policy_delay - 1`` (SB3) or 0 (reference)."""
+        """The offset of the actor's updates in the count from 1: 0 in SB3's order (``k, 2k, ...``), 1 in the reference's."""
         return 1 if self.update_order == "reference" else 0
 
     def _policy_sample(self, observations: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
