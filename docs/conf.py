@@ -56,3 +56,5 @@ myst_enable_extensions = ["colon_fence", "deflist", "dollarmath", "fieldlist", "
 
 html_theme = "sphinx_rtd_theme"
 html_title = f"sb3-dsac {__version__}"
+html_static_path = ["_static"]
+html_css_files = ["css/custom.css"]
