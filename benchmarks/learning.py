@@ -36,9 +36,7 @@ import os
 import subprocess
 import sys
 import time
-import zipfile
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,6 +44,11 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:  # run as ``python benchmarks/learning.py``: the repository's zoo_scripts
+    sys.path.insert(0, str(ROOT))
+
+from zoo_scripts.runner import Run, RunFailed, add_queue_arguments, run_queue  # noqa: E402
+
 #: The finished runs' evaluations, committed (see the module docstring)
 ARCHIVE = ROOT / "docs" / "results" / "learning_runs"
 #: Presets of SAC and TQC for envs that rl-zoo3's own files lack (rl-zoo3's "mujoco-defaults").
@@ -338,6 +341,29 @@ def run_folder(folder: Path, protocol: str, row: str, seed: int) -> Path:
     return folder / protocol / spec.env / row / f"seed{seed}" / spec.rows[row].algo / f"{spec.env}_1"
 
 
+def point_run(folder: Path, protocol: str, row: str, seed: int) -> Run:
+    """The runner's run of one (protocol, row, seed): its folder, its command, its log and its archive record."""
+    if protocol not in PROTOCOLS or row not in PROTOCOLS[protocol].rows:
+        raise RunFailed(f"{protocol} {row}: no such protocol and row in benchmarks/learning.py")
+    spec = PROTOCOLS[protocol]
+    command = tuple(point_command(folder, protocol, row, seed))
+    return Run(
+        f"{protocol}|{row}|{seed}",
+        run_folder(folder, protocol, row, seed),
+        spec.env,
+        spec.n_timesteps,
+        command,
+        log_name="point.log",
+        archive=archive_file(protocol, row, seed),
+    )
+
+
+def point_of(key: str) -> tuple[str, str, int]:
+    """``(protocol, row, seed)`` of a run's queue key ``<protocol>|<row>|<seed>``."""
+    protocol, row, seed = key.split("|")
+    return protocol, row, int(seed)
+
+
 def has_final_model(folder: Path, protocol: str, row: str, seed: int) -> bool:
     return (run_folder(folder, protocol, row, seed) / f"{PROTOCOLS[protocol].env}.zip").is_file()
 
@@ -348,16 +374,12 @@ def archive_file(protocol: str, row: str, seed: int) -> Path:
 
 def is_finished(folder: Path, protocol: str, row: str, seed: int) -> bool:
     """The run ended (its final model is in ``folder``) or its evaluations are in the archive."""
-    return has_final_model(folder, protocol, row, seed) or archive_file(protocol, row, seed).is_file()
+    return point_run(folder, protocol, row, seed).finished
 
 
 def checkpoint_step(folder: Path, protocol: str, row: str, seed: int) -> int | None:
     """The env step of a run's last checkpoint (``num_timesteps`` in its ``model.zip``), None without one."""
-    path = run_folder(folder, protocol, row, seed) / "checkpoint" / "model.zip"
-    if not path.is_file():
-        return None
-    with zipfile.ZipFile(path) as archive:
-        return int(json.loads(archive.read("data"))["num_timesteps"])
+    return point_run(folder, protocol, row, seed).checkpoint_step()
 
 
 def point_status(folder: Path, protocol: str, row: str, seed: int) -> str:
@@ -369,13 +391,7 @@ def point_status(folder: Path, protocol: str, row: str, seed: int) -> str:
         return f"finished (archived, commit {record['commit']}{shared})"
     if has_final_model(folder, protocol, row, seed):
         return "finished (not archived yet: collect)"
-    run = run_folder(folder, protocol, row, seed)
-    if not (run / "evaluations.npz").is_file():
-        return "to do"
-    evaluated = int(np.load(run / "evaluations.npz")["timesteps"][-1])
-    checkpoint = checkpoint_step(folder, protocol, row, seed)
-    resumes = f"resumes from its checkpoint at {checkpoint:,}" if checkpoint is not None else "restarts (no checkpoint)"
-    return f"part-way: evaluated to {evaluated:,} of {PROTOCOLS[protocol].n_timesteps:,} steps, {resumes}"
+    return point_run(folder, protocol, row, seed).status()
 
 
 def current_commit() -> str:
@@ -495,19 +511,20 @@ def point_command(folder: Path, protocol: str, row: str, seed: int) -> list[str]
     return command + (["-conf", conf] if conf else [])
 
 
-def run_point(folder: Path, protocol: str, row: str, seed: int) -> str:
-    if is_finished(folder, protocol, row, seed):
-        return "done"
-    log = run_folder(folder, protocol, row, seed).parents[1] / "point.log"
-    log.parent.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
-    with open(log, "a") as output:
-        result = subprocess.run(point_command(folder, protocol, row, seed), stdout=output, stderr=subprocess.STDOUT, env=env)
-    status = "finished" if result.returncode == 0 else f"failed ({result.returncode}, see {log})"
-    if result.returncode == 0:
-        archive_run(folder, protocol, row, seed, current_commit())
-    print(f"{protocol} {row} seed {seed}: {status}", flush=True)
-    return status
+def run_points(folder: Path, todo: list[tuple[str, str, int]], args: argparse.Namespace) -> list[str]:
+    """
+    Train the unfinished runs of ``todo`` through the runner's queue (``zoo_scripts/runner.py``) and archive each
+    one that finishes; the keys of the runs that failed.
+    """
+    runs = [point_run(folder, *point) for point in todo]
+    commit = current_commit()
+    return run_queue(
+        args,
+        [run for run in runs if not run.finished],
+        dict(runner="learning"),
+        resolve=lambda key: point_run(folder, *point_of(key)),
+        on_finished=lambda run: print("archived", archive_run(folder, *point_of(run.key), commit), flush=True),
+    )
 
 
 def points(protocols: list[str], rows: list[str] | None, seeds: list[int] | None) -> list[tuple[str, str, int]]:
@@ -1206,7 +1223,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=None, help="only these seeds")
     parser.add_argument("-f", "--folder", default="logs/learning")
     parser.add_argument("-o", "--output", default="docs/results")
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="run: local workers (0: only queue)")
+    add_queue_arguments(parser, study_name="learning")
     parser.add_argument(
         "--page", default=None, choices=list(PAGES), help="report: write the results page <output>/<page>.md (archive only)"
     )
@@ -1233,10 +1251,9 @@ def main(argv: list[str] | None = None) -> None:
     elif args.command == "run":
         left = [p for p in todo if not is_finished(folder, *p)]
         print(f"{len(todo) - len(left)} of {len(todo)} runs finished; {len(left)} to go on {args.workers} workers", flush=True)
-        with ThreadPoolExecutor(args.workers) as pool:
-            statuses = list(pool.map(lambda point: run_point(folder, *point), left))
-        failed = [p for p, s in zip(left, statuses, strict=True) if s.startswith("failed")]
-        print(f"{len(left) - len(failed)} of {len(left)} runs finished" + (f"; failed: {failed}" if failed else ""))
+        failed = run_points(folder, todo, args)
+        done = [p for p in left if is_finished(folder, *p)]
+        print(f"{len(done)} of {len(left)} runs finished" + (f"; failed: {failed}" if failed else ""))
         if failed:
             raise SystemExit(1)
     elif args.command == "tune":

@@ -36,7 +36,7 @@ def run_folder(folder: Path, variant: str, seed: int) -> Path:
 
 def test_grid_runs_each_point_once_skips_finished_ones_and_resumes_an_interrupted_one(tmp_path):
     output = finish(grid(tmp_path, "--workers", "2"))
-    assert "4 grid points queued" in output and "4 of 4 grid points finished" in output
+    assert "4 runs queued" in output and "4 of 4 grid points finished" in output
     for variant, seed in POINTS:
         run = run_folder(tmp_path, variant, seed)
         assert (run / "Pendulum-v1.zip").is_file() and (run / "0.monitor.csv").is_file()
@@ -47,13 +47,13 @@ def test_grid_runs_each_point_once_skips_finished_ones_and_resumes_an_interrupte
     assert data["alpha_controller"]["kind"] == "exponential_adaptive" and data["alpha_controller_state"]["epoch"] >= 0
 
     # A second invocation has nothing to do
-    assert "0 grid points queued" in finish(grid(tmp_path, "--workers", "2"))
+    assert "0 runs queued" in finish(grid(tmp_path, "--workers", "2"))
 
     # Interrupted after its checkpoint at 300 steps: the final model is gone, the rerun resumes
     run = run_folder(tmp_path, "exp-adaptive", 0)
     (run / "Pendulum-v1.zip").unlink()
     output = finish(grid(tmp_path, "--workers", "2"))
-    assert "1 grid points queued" in output
+    assert "1 runs queued" in output
     log = (run.parent.parent / "grid_point.log").read_text()
     assert "Resuming Pendulum-v1 exp-adaptive seed 0 at 300 steps" in log
     data, _, _ = load_from_zip_file(run / "Pendulum-v1.zip")
@@ -83,14 +83,14 @@ def test_grid_runs_each_point_once_skips_finished_ones_and_resumes_an_interrupte
 
     # A later call on the same folder with another set of points (here a new variant) runs them
     output = finish(grid(tmp_path, "--workers", "2", "--variants", "lin-decay", "--seeds", "0"))
-    assert "1 grid points queued" in output and "1 of 1 grid points finished" in output
+    assert "1 runs queued" in output and "1 of 1 grid points finished" in output
     assert (run_folder(tmp_path, "lin-decay", 0) / "Pendulum-v1.zip").is_file()
 
 
 def test_two_workers_on_one_store_run_each_point_exactly_once(tmp_path):
     store = str(tmp_path / "queue.log")
     shared = ["--storage", store, "--study-name", "shared"]
-    assert "4 grid points queued" in finish(grid(tmp_path, *shared, "--workers", "0"))
+    assert "4 runs queued" in finish(grid(tmp_path, *shared, "--workers", "0"))
     workers = [grid(tmp_path, *shared, "--join", "--workers", "1") for _ in range(2)]
     for worker in workers:
         finish(worker)

@@ -1,0 +1,344 @@
+"""
+The experiment runner of ``zoo_scripts/grid.py`` and ``benchmarks/learning.py``: a run, its folder, status,
+lock and launch, and workers that take runs from an Optuna storage used as a work queue.
+
+A :class:`Run` is one ``python -m zoo_scripts.grid_point`` process that trains one point (a grid's env,
+variant and seed, or a protocol's row and seed) in its rl-zoo3 run folder
+``<point folder>/<algo>/<env>_1/``. It is finished when its final model ``<env>.zip`` is there (or its
+archive record is), part-way when it has a checkpoint (``checkpoint/model.zip``: grid_point resumes from
+it), to do otherwise. The point folder holds its log and ``run.lock``, which the worker that trains the
+run holds (and hands to the training process) for as long as it trains it: a run is never trained by two
+processes at once, whatever the queue says.
+
+The queue is an Optuna study: every run to do is enqueued once as a trial (its key in ``fixed_params``),
+and each worker takes the next waiting trial through ``study.optimize``, which pops it atomically. With
+an RDB storage (``sqlite:///...``, ``postgresql+psycopg://...``) the worker records a heartbeat every
+``heartbeat_interval`` seconds while it holds a run; a trial without a heartbeat for ``grace_period``
+seconds (its worker was killed, its node died) is failed by the next worker that looks and queued again
+(:class:`optuna.storages.RetryFailedTrialCallback`), and the worker that takes it resumes the run from its
+last checkpoint. A worker that finds no waiting run while runs are still running waits for them, so the
+surviving workers finish a killed worker's run.
+
+A journal file (``--storage <file>.log``) has no heartbeats: a killed worker's trial stays RUNNING, the
+other workers finish the waiting runs and exit, and the next start of the command that queues (without
+``--join``) fails that trial and queues its run again (its ``run.lock`` keeps it from being trained twice if
+that worker was in fact still running). Without ``--storage`` the queue lives in memory, in the one
+process whose threads are its workers: a killed worker is that process, and the next start queues every
+unfinished run again from the run folders.
+"""
+
+import argparse
+import fcntl
+import json
+import os
+import socket
+import subprocess
+import time
+import warnings
+import zipfile
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import optuna
+
+ROOT = Path(__file__).resolve().parent.parent
+WAITING, RUNNING = optuna.trial.TrialState.WAITING, optuna.trial.TrialState.RUNNING
+#: The study attribute that names what queued the study's runs and with which settings
+QUEUE_ATTR = "runs"
+
+
+def with_repository_on_path() -> dict[str, str]:
+    """The environment with this repository first on ``PYTHONPATH``, so that ``-m zoo_scripts.<name>`` runs from any folder."""
+    return dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
+
+
+@dataclass(frozen=True)
+class Run:
+    """One training run: its queue key, its rl-zoo3 run folder, and the ``zoo_scripts.grid_point`` command that trains it."""
+
+    #: The run's name in the queue, ``|``-separated (``<env>|<variant>|<seed>``, ``<protocol>|<row>|<seed>``)
+    key: str
+    #: The rl-zoo3 run folder, ``<point folder>/<algo>/<env>_1``
+    folder: Path
+    env_id: str
+    n_timesteps: int
+    command: tuple[str, ...]
+    #: The log's file name in the point folder
+    log_name: str = "grid_point.log"
+    #: A file whose presence also marks the run finished (the learning benchmark's archive), or None
+    archive: Path | None = None
+
+    @property
+    def point_folder(self) -> Path:
+        return self.folder.parents[1]
+
+    @property
+    def log(self) -> Path:
+        return self.point_folder / self.log_name
+
+    @property
+    def final_model(self) -> Path:
+        return self.folder / f"{self.env_id}.zip"
+
+    @property
+    def finished(self) -> bool:
+        """The run ended (its final model is there) or its record is archived."""
+        return self.final_model.is_file() or (self.archive is not None and self.archive.is_file())
+
+    def checkpoint_step(self) -> int | None:
+        """The env step of the run's last checkpoint (``num_timesteps`` in its ``model.zip``), None without one."""
+        path = self.folder / "checkpoint" / "model.zip"
+        if not path.is_file():
+            return None
+        with zipfile.ZipFile(path) as archive:
+            return int(json.loads(archive.read("data"))["num_timesteps"])
+
+    def status(self) -> str:
+        """``finished``, ``part-way: ...`` (how far it got, where it resumes) or ``to do``."""
+        if self.finished:
+            return "finished"
+        if not (self.folder / "evaluations.npz").is_file():
+            return "to do"
+        evaluated = int(np.load(self.folder / "evaluations.npz")["timesteps"][-1])
+        checkpoint = self.checkpoint_step()
+        resumes = f"resumes from its checkpoint at {checkpoint:,}" if checkpoint is not None else "restarts (no checkpoint)"
+        return f"part-way: evaluated to {evaluated:,} of {self.n_timesteps:,} steps, {resumes}"
+
+    @contextmanager
+    def lock(self, poll: float = 5.0) -> Iterator[int]:
+        """
+        Hold the run's ``run.lock`` (an exclusive ``flock``), waiting while another process holds it; yields its
+        descriptor, which :meth:`launch` hands to the training process so that the lock outlives a killed worker
+        for as long as that process trains. The file names its last holder (pid and host).
+        """
+        self.point_folder.mkdir(parents=True, exist_ok=True)
+        descriptor = os.open(self.point_folder / "run.lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            told = False
+            while True:
+                try:
+                    fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    break
+                except BlockingIOError:
+                    if not told:
+                        holder = os.pread(descriptor, 200, 0).decode().strip()
+                        print(f"{self.key}: another process trains it ({holder}); waiting for it", flush=True)
+                        told = True
+                    time.sleep(poll)
+            os.ftruncate(descriptor, 0)
+            os.pwrite(descriptor, f"{os.getpid()} {socket.gethostname()}\n".encode(), 0)
+            yield descriptor
+        finally:
+            os.close(descriptor)
+
+    def launch(self, lock: int | None = None) -> int:
+        """Train the run to its budget in a fresh interpreter, appending to its log; the exit status."""
+        self.log.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.log, "a") as output:
+            process = subprocess.run(
+                self.command,
+                stdout=output,
+                stderr=subprocess.STDOUT,
+                env=with_repository_on_path(),
+                pass_fds=() if lock is None else (lock,),
+            )
+        return process.returncode
+
+
+class QueueError(SystemExit):
+    """A storage or study that cannot serve as this queue: the message names the problem."""
+
+
+class RunFailed(Exception):
+    """A run's training process exited with an error."""
+
+
+def add_queue_arguments(parser: argparse.ArgumentParser, study_name: str) -> None:
+    """The queue's command-line options (``--storage``, ``--study-name``, ``--join``, heartbeat), shared by its users."""
+    parser.add_argument(
+        "--storage", default=None, help="shared Optuna storage: an SQLAlchemy URL or a journal .log file (default: in memory)"
+    )
+    parser.add_argument("--study-name", default=study_name, help="the queue's study in --storage")
+    parser.add_argument("--join", action="store_true", help="only take runs from the shared queue (other machines)")
+    parser.add_argument("--heartbeat-interval", type=int, default=60, help="RDB storages: seconds between heartbeats")
+    parser.add_argument(
+        "--grace-period", type=int, default=180, help="RDB storages: seconds without a heartbeat before a run is queued again"
+    )
+
+
+def open_queue(args: argparse.Namespace) -> optuna.Study:
+    """The study of ``args.storage`` (created if new); a :class:`QueueError` naming the problem if it cannot be opened."""
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    storage: Any
+    if args.storage is None:
+        if args.join:
+            raise QueueError("--join takes runs from a shared queue: give its --storage")
+        storage = optuna.storages.InMemoryStorage()
+    elif args.storage.endswith(".log"):
+        Path(args.storage).parent.mkdir(parents=True, exist_ok=True)
+        storage = optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(args.storage))
+    else:
+        storage = rdb_storage(args.storage, args.heartbeat_interval, args.grace_period)
+    return optuna.create_study(storage=storage, study_name=args.study_name, load_if_exists=True)
+
+
+def rdb_storage(url: str, heartbeat_interval: int, grace_period: int) -> optuna.storages.RDBStorage:
+    """An RDB storage with heartbeats whose stale trials are queued again; connecting gives up after 10 seconds."""
+    import sqlalchemy
+
+    try:
+        parsed = sqlalchemy.engine.make_url(url)
+    except sqlalchemy.exc.ArgumentError as error:
+        raise QueueError(f"--storage {url!r} is neither an SQLAlchemy URL nor a journal .log file: {error}") from None
+    shown = parsed.render_as_string(hide_password=True)
+    engine_kwargs = {} if parsed.get_backend_name() == "sqlite" else dict(connect_args=dict(connect_timeout=10))
+    try:
+        return optuna.storages.RDBStorage(
+            url,
+            engine_kwargs=engine_kwargs,
+            heartbeat_interval=heartbeat_interval,
+            grace_period=grace_period,
+            heartbeat_stale_trial_callback=optuna.storages.RetryFailedTrialCallback(),
+        )
+    except (sqlalchemy.exc.SQLAlchemyError, ImportError) as error:
+        cause = str(getattr(error, "orig", None) or error).strip().splitlines()
+        raise QueueError(f"cannot open the storage {shown}: {cause[0] if cause else type(error).__name__}") from None
+
+
+def queued_key(study: optuna.Study, number: int) -> str | None:
+    """The run key that trial ``number`` was queued with, None for a trial that no run was queued as."""
+    trial = next(t for t in study.get_trials(deepcopy=False) if t.number == number)
+    return trial.system_attrs.get("fixed_params", {}).get("point")
+
+
+def heals(study: optuna.Study) -> bool:
+    """Whether the study's storage records heartbeats (then stale trials are failed and queued again)."""
+    from optuna.storages._heartbeat import is_heartbeat_enabled  # what study.optimize asks before it fails stale trials
+
+    return is_heartbeat_enabled(study._storage)
+
+
+def enqueue(study: optuna.Study, runs: list[Run], settings: dict[str, Any]) -> int:
+    """
+    Enqueue every run that is not finished and not waiting or running in the study, after checking that the
+    study is this queue's (its runs were queued with the same ``settings``); the number queued. Run by the
+    command that queues, not by joining workers. On a storage without heartbeats the RUNNING trials are taken as
+    lost (their workers were killed) and queued again.
+    """
+    check_study(study, settings)
+    study.set_user_attr(QUEUE_ATTR, settings)
+    if heals(study):
+        optuna.storages.fail_stale_trials(study)
+    else:
+        for trial in study.get_trials(deepcopy=False, states=(RUNNING,)):
+            study.tell(trial.number, state=optuna.trial.TrialState.FAIL)
+            print(f"{queued_key(study, trial.number)}: its worker left it running; queued again", flush=True)
+    trials = study.get_trials(deepcopy=False, states=(WAITING, RUNNING))
+    active = {t.system_attrs.get("fixed_params", {}).get("point") for t in trials}
+    todo = [run for run in runs if run.key not in active and not run.finished]
+    for run in todo:
+        study.enqueue_trial({"point": run.key})
+    return len(todo)
+
+
+def check_study(study: optuna.Study, settings: dict[str, Any]) -> None:
+    """A :class:`QueueError` if the study holds other trials than this queue's runs (another grid's, a tuning study's)."""
+    queued = study.user_attrs.get(QUEUE_ATTR)
+    if queued is None and study.get_trials(deepcopy=False):
+        raise QueueError(
+            f"study {study.study_name!r} holds trials that are not queued runs (a tuning study?): give another --study-name"
+        )
+    if queued is not None and queued != settings:
+        differ = sorted(k for k in {*queued, *settings} if queued.get(k) != settings.get(k))
+        theirs = ", ".join(f"{k}={queued.get(k)!r}" for k in differ)
+        ours = ", ".join(f"{k}={settings.get(k)!r}" for k in differ)
+        raise QueueError(
+            f"study {study.study_name!r} holds the runs of another grid ({theirs}; this one: {ours}):"
+            " give another --study-name, or the same settings"
+        )
+
+
+def work(
+    study: optuna.Study,
+    resolve: Callable[[str], Run],
+    on_finished: Callable[[Run], None] | None = None,
+    poll: float = 5.0,
+) -> list[str]:
+    """
+    One worker: take waiting runs and train each to its end (resuming from its checkpoint) until no run is
+    waiting and, on a storage with heartbeats, none is running elsewhere either (a running one may go stale and
+    come back to the queue). A finished run is not trained again. Returns the keys of the runs that failed.
+    """
+    study = optuna.load_study(study_name=study.study_name, storage=study._storage)  # this thread's own
+    failed: list[str] = []
+
+    def objective(trial: optuna.Trial) -> float:
+        key = queued_key(study, trial.number)
+        if key is None:  # another worker took the last waiting run first: this trial holds none
+            raise optuna.TrialPruned("no run was waiting")
+        trial.set_user_attr("point", key)
+        try:
+            run = resolve(key)
+        except RunFailed:
+            failed.append(key)
+            raise
+        with run.lock(poll) as lock:
+            if run.finished:
+                print(f"{key}: finished already", flush=True)
+                return 0.0
+            resumes = run.checkpoint_step()
+            print(f"{key}: training" + (f", resuming at {resumes:,} steps" if resumes else ""), flush=True)
+            code = run.launch(lock)
+        if code != 0:
+            failed.append(key)
+            raise RunFailed(f"{key} exited with {code}, see {run.log}")
+        if on_finished is not None:
+            on_finished(run)
+        print(f"{key}: finished", flush=True)
+        return 0.0
+
+    while True:
+        if not study.get_trials(deepcopy=False, states=(WAITING,)):
+            if heals(study) and study.get_trials(deepcopy=False, states=(RUNNING,)):
+                optuna.storages.fail_stale_trials(study)
+                time.sleep(poll)
+                continue
+            return failed
+        try:
+            study.optimize(objective, n_trials=1, catch=(RunFailed,))
+        except optuna.exceptions.UpdateFinishedTrialError:
+            # The queue gave this run up while it trained (no heartbeat for a grace period) and queued it again;
+            # the run lock kept the next worker off it until now, and that worker finds it finished
+            print("a run was queued again while it trained; the worker that took it finds it finished", flush=True)
+
+
+def run_queue(
+    args: argparse.Namespace,
+    runs: list[Run],
+    settings: dict[str, Any],
+    resolve: Callable[[str], Run],
+    on_finished: Callable[[Run], None] | None = None,
+) -> list[str]:
+    """
+    Queue ``runs`` (unless ``args.join``) and train queued runs on ``args.workers`` local workers (threads, each
+    running one training process at a time; none: only queue); ``resolve`` makes the run of a queued key (which an
+    earlier call may have queued). Returns the keys of the runs that failed.
+    """
+    study = open_queue(args)
+    if args.join:
+        check_study(study, settings)
+    else:
+        print(f"{enqueue(study, runs, settings)} runs queued", flush=True)
+    if args.workers < 1:
+        return []
+    with ThreadPoolExecutor(args.workers) as pool:
+        # Waiting workers look for stale runs as often as heartbeats beat (at least every 5 seconds)
+        poll = float(min(args.heartbeat_interval, 5))
+        results = list(pool.map(lambda _: work(study, resolve, on_finished, poll), range(args.workers)))
+    return [key for failed in results for key in failed]
