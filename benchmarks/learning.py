@@ -638,26 +638,21 @@ def training_scores(folder: Path, protocol: str, row: str) -> tuple[np.ndarray, 
 
 
 def iqm_with_ci(scores: np.ndarray, reps: int = 5000, seed: int = 0) -> tuple[float, float, float]:
-    """rliable's IQM and its 95 % stratified-bootstrap confidence interval over the runs of one task.
-
-    rliable 1.2's ``StratifiedBootstrap`` draws its resamples from numpy's global generator, so neither its
-    ``random_state`` nor arch's ``seed`` fixes them; here the same resampling (runs drawn with replacement within
-    the task) draws from the bootstrap's own seeded generator, and a report reads the same on every call.
     """
-    from rliable import library as rly
+    rliable's IQM (``metrics.aggregate_iqm``) and its 95 % percentile-bootstrap confidence interval over the runs
+    of one task: rliable's stratified bootstrap on one task, the runs drawn with replacement ``reps`` times.
+
+    The draws come from a generator seeded with ``seed`` (numpy's PCG64), so that a report reads the same on every
+    call: rliable's own ``StratifiedBootstrap`` draws from numpy's global generator whatever its ``random_state``.
+    """
     from rliable import metrics
 
-    class SeededStratifiedBootstrap(rly.StratifiedBootstrap):
-        def update_indices(self) -> tuple[np.ndarray, ...]:
-            return (self.generator.choice(self._num_items, self._args_shape, replace=True), *self._strata_indices)
-
-    def iqm(x: np.ndarray) -> np.ndarray:
-        return np.array([metrics.aggregate_iqm(x)])
-
+    generator = np.random.default_rng(seed)
     runs = scores.reshape(-1, 1)  # (runs, tasks): one task
-    bootstrap = SeededStratifiedBootstrap(runs, seed=seed)
-    interval = bootstrap.conf_int(iqm, reps=reps, size=0.95, method="percentile")
-    return float(iqm(runs)[0]), float(interval[0, 0]), float(interval[1, 0])
+    draws = np.array([metrics.aggregate_iqm(runs[generator.choice(len(runs), runs.shape), 0]) for _ in range(reps)])
+    tail = (1.0 - 0.95) / 2
+    low, high = np.percentile(draws, [100 * tail, 100 * (1.0 - tail)])
+    return float(metrics.aggregate_iqm(runs)), float(low), float(high)
 
 
 def iqm_cell(scores: np.ndarray) -> str:
