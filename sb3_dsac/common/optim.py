@@ -2,9 +2,9 @@
 Optimiser steps without torch's Python layers, where those layers would only lead to one fused kernel.
 
 An update of DSAC steps three optimisers (critics, actor, alpha). For ``Adam(fused=True)`` on a CPU,
-``Optimizer.step`` spends 130-190 us per call in Python (hooks, profiler scope, ``_init_group``'s
+``Optimizer.step`` spends its own time in Python (hooks, profiler scope, ``_init_group``'s
 per-parameter checks, grouping the tensors by device and dtype) before it reaches
-``torch._fused_adam_``, which does the work; on a 2 x 256 Humanoid update that is about 2 % of it.
+``torch._fused_adam_``, which does the work.
 :func:`optimizer_step` calls the same kernel on the same state with the same arguments, so the result
 is bitwise the one of ``optimizer.step()``, and falls back to ``optimizer.step()`` for anything else.
 The private torch APIs it needs (the kernel, the hook registries) are reached through

@@ -6,8 +6,8 @@ The quantile Huber loss (kappa = 1, midpoints ``tau_hat_j = (2j + 1) / 2N``, asy
 ``|tau_hat_j - 1{u < 0}|``) is the formula of sb3-contrib's ``quantile_huber_loss`` with
 ``sum_over_quantiles=True`` (summed over the online quantiles, averaged over the rest, as QR-DQN
 and Ma et al.). It is not reused as it is: autograd through it keeps a dozen
-``(batch, critics, N, N')`` tensors for the backward pass, which made the quantile update 1.6x
-slower than the Gaussian one here. :func:`quantile_huber_loss` computes the value and its
+``(batch, critics, N, N')`` tensors for the backward pass, which made the quantile update much
+slower than the Gaussian one. :func:`quantile_huber_loss` computes the value and its
 gradient together in one pass over the pairs (:func:`_pairwise_sums`, the gradient is the
 weighted clipped error), and ``torch.compile`` fuses that pass into one C++ loop that never
 stores the pairs tensor (:func:`_sums`; eager where compilation is off or fails). The tests
@@ -52,7 +52,7 @@ _fused_sums: Any = None
 
 
 def _eager_sums(current: th.Tensor, target: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-    """:func:`_pairwise_sums` over pieces of the leading dimension (about 1.5x faster here than all at once)."""
+    """:func:`_pairwise_sums` over pieces of the leading dimension, each small enough to stay in the CPU's cache."""
     lead = th.broadcast_shapes(current.shape[:-1], target.shape[:-1])
     current, target = current.expand(*lead, current.shape[-1]), target.expand(*lead, target.shape[-1])
     if len(lead) == 0:
@@ -64,10 +64,10 @@ def _eager_sums(current: th.Tensor, target: th.Tensor) -> tuple[th.Tensor, th.Te
 
 def _sums(current: th.Tensor, target: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
     """
-    :func:`_pairwise_sums`, fused into one loop by ``torch.compile`` (one C++ kernel: about 6x faster
-    on a CPU than the eager pieces, whose ops each read and write the pairs tensor), else eager.
+    :func:`_pairwise_sums`, fused into one loop by ``torch.compile`` (one C++ kernel, where the eager
+    pieces' ops each read and write the pairs tensor), else eager.
 
-    The compilation happens at the first call (about 20 s on one core; torch caches it on disk) and
+    The compilation happens at the first call (torch caches it on disk) and
     needs a C++ compiler; where it fails, a warning says why and the loss stays eager from then on.
     ``SB3_DSAC_COMPILE=0`` keeps it eager.
     """

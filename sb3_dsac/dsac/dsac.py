@@ -94,9 +94,9 @@ class DSAC(OffPolicyAlgorithm):
     ``batch_size=256``, ``buffer_size=1e6``, target entropy ``-dim(A)``, and SB3 SAC's update schedule
     at one gradient step per env step: ``learning_rate=3e-4``, alpha learned at the same rate, actor,
     alpha and target critics every step (``policy_delay=1``; DSAC-T's delayed update is
-    ``policy_delay=2``). At equal env steps the reference's schedule (lr 1e-4, alpha lr 3e-4, delay 2)
-    learns 2 000 steps later than SAC on Pendulum-v1 (``docs/results/ablation_pendulum.md``). The
-    README's "Defaults and where they come from" table lists every default with its source.
+    ``policy_delay=2``), so that at equal env steps DSAC compares with SAC and TQC as users run them;
+    the reference's schedule (lr 1e-4, alpha lr 3e-4, delay 2) learns later there. The documentation's
+    DSAC page ("Comments") lists every default with its source, and its results pages the measurements.
 
     :param policy: The policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy)
     :param env: The environment to learn from (if registered in Gym, can be str)
@@ -156,12 +156,12 @@ class DSAC(OffPolicyAlgorithm):
         ``"high"`` or ``"medium"`` (torch's ``set_float32_matmul_precision``; on CPUs with bfloat16
         units, ``"medium"`` runs them in bfloat16), set for each :meth:`train` call and restored
         after it, so rollouts, evaluation and the rest of the process keep theirs. None (default):
-        torch's setting, untouched. It changes the numerics: see the README's "Speed"
+        torch's setting, untouched. It changes the numerics: see the documentation's "Speed" guide
     :param update_order: ``"sb3"`` (default, SB3 SAC's): the critics step, then the actor loss reads
         the stepped critics. ``"reference"`` (DSAC-T's ``dsac_v2.py``): on the updates where the actor
         steps, both losses read the critics before their step, which lets them share the first
         critic layer's product with the observations (fewer matrix products per update), then both
-        step. The two orders give different numbers: see the README's "Defaults and where they come from".
+        step. The two orders give different numbers: see the documentation's "Speed" guide.
         With ``policy_delay=k`` the actor steps at the updates ``k, 2k, ...`` in SB3's order (counting
         from 1, as ``_n_updates``) and at ``1, k + 1, 2k + 1, ...`` in the reference's, whose update
         counter starts at 0 (``iteration % delay_update == 0``)

@@ -168,7 +168,7 @@ class DSACPolicy(SACPolicy):
             raise ValueError(f"n_quantiles must be an integer >= 2, got {n_quantiles!r}")
         self.n_quantiles = n_quantiles
         if kwargs.get("optimizer_kwargs") is None and kwargs.get("optimizer_class", th.optim.Adam) in FUSED_OPTIMIZERS:
-            # One fused kernel per step instead of a loop over parameters: about 10 % faster here
+            # One fused kernel per step instead of a loop over parameters
             kwargs["optimizer_kwargs"] = {"fused": True}
         super().__init__(
             observation_space,
@@ -184,7 +184,7 @@ class DSACPolicy(SACPolicy):
         SB3's: the actor and the critics (not the target critics) in training or evaluation mode.
 
         SB3 switches the mode before every rollout step and every ``train()``, and ``nn.Module.train``
-        goes through ``Module.__setattr__`` for each module (about 0.15 ms per switch here). So the
+        goes through ``Module.__setattr__`` for each module. So the
         call returns at once when the mode is already set, and sets the flag directly on every
         module that keeps ``nn.Module.train``; a module with its own ``train()`` gets it called.
         """
