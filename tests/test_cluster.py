@@ -119,8 +119,11 @@ def test_three_workers_on_postgresql_finish_a_killed_workers_run_from_its_checkp
     os.killpg(killed.pid, signal.SIGKILL)
     killed_at = time.monotonic()
     log = run_folder(tmp_path / "grid", variant, seed).parents[1] / "grid_point.log"
-    resumed_at = None
+    queue = optuna.load_study(storage=postgres, study_name="killed")
+    requeued_at = resumed_at = None
     while any(w.poll() is None for w in workers if w is not killed) and time.monotonic() < deadline:
+        if requeued_at is None and queue.get_trials(deepcopy=False, states=(optuna.trial.TrialState.FAIL,)):
+            requeued_at = time.monotonic()
         if resumed_at is None and "Resuming" in log.read_text():
             resumed_at = time.monotonic()
         time.sleep(0.2)
@@ -158,7 +161,8 @@ def test_three_workers_on_postgresql_finish_a_killed_workers_run_from_its_checkp
         data = [load_from_zip_file(run_folder(f, variant, seed) / "Pendulum-v1.zip")[0] for f in (tmp_path / "grid", alone)]
         assert data[0][name] == data[1][name], name
     figures = dict(queued=4, killed=1, resumed=1, finished=len(complete), duplicates=len(complete) - len(set(complete)),
-                   resumed_from_step=resumed_step, seconds_from_kill_to_resume=round(resumed_at - killed_at, 1))  # fmt: skip
+                   resumed_from_step=resumed_step, seconds_from_kill_to_requeue=round(requeued_at - killed_at, 1),
+                   seconds_from_kill_to_resume=round(resumed_at - killed_at, 1))  # fmt: skip
     print("killed-worker figures:", json.dumps(figures))
 
 

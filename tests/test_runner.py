@@ -122,3 +122,25 @@ def test_the_learning_benchmark_trains_archives_and_lists_through_the_runner(tmp
 def test_join_needs_a_shared_storage():
     with pytest.raises(SystemExit, match="--join takes runs from a shared queue: give its --storage"):
         open_queue(queue(None, join=True))
+
+
+def test_a_run_the_queue_gave_up_while_it_trained_ends_once(tmp_path):
+    run = fake_run(tmp_path, "slow")
+    run = Run(
+        run.key,
+        run.folder,
+        run.env_id,
+        run.n_timesteps,
+        (sys.executable, "-c", "import time; time.sleep(3);" + TRAIN, *run.command[3:]),
+    )
+    study = open_queue(queue(None))
+    enqueue(study, [run], {})
+    worker = threading.Thread(target=work, args=(study, {run.key: run}.__getitem__, None, 0.2))
+    worker.start()
+    time.sleep(1.5)
+    # Its heartbeat went stale while it trained: failed, and its run queued again (as RetryHeartbeatStaleTrialCallback does)
+    study.tell(0, state=optuna.trial.TrialState.FAIL)
+    study.enqueue_trial({"point": run.key})
+    worker.join(timeout=30)
+    assert states(study) == [(run.key, "FAIL"), (run.key, "COMPLETE")]  # the second one found it finished
+    assert run.final_model.read_text() == "model" and run.log.read_text().count("python") == 0

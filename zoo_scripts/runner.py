@@ -11,11 +11,11 @@ run holds (and hands to the training process) for as long as it trains it: a run
 processes at once, whatever the queue says.
 
 The queue is an Optuna study: every run to do is enqueued once as a trial (its key in ``fixed_params``),
-and each worker takes the next waiting trial through ``study.optimize``, which pops it atomically. With
+and each worker takes the next waiting trial through ``study.ask``, which pops it atomically. With
 an RDB storage (``sqlite:///...``, ``postgresql+psycopg://...``) the worker records a heartbeat every
 ``heartbeat_interval`` seconds while it holds a run; a trial without a heartbeat for ``grace_period``
 seconds (its worker was killed, its node died) is failed by the next worker that looks and queued again
-(:class:`optuna.storages.RetryFailedTrialCallback`), and the worker that takes it resumes the run from its
+(Optuna's ``RetryHeartbeatStaleTrialCallback``), and the worker that takes it resumes the run from its
 last checkpoint. A worker that finds no waiting run while runs are still running waits for them, so the
 surviving workers finish a killed worker's run.
 
@@ -175,6 +175,8 @@ def open_queue(args: argparse.Namespace) -> optuna.Study:
     """The study of ``args.storage`` (created if new); a :class:`QueueError` naming the problem if it cannot be opened."""
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    # The workers record their trials' heartbeats themselves, as study.optimize does
+    warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed to be used with Study.optimize")
     storage: Any
     if args.storage is None:
         if args.join:
@@ -198,13 +200,15 @@ def rdb_storage(url: str, heartbeat_interval: int, grace_period: int) -> optuna.
         raise QueueError(f"--storage {url!r} is neither an SQLAlchemy URL nor a journal .log file: {error}") from None
     shown = parsed.render_as_string(hide_password=True)
     engine_kwargs = {} if parsed.get_backend_name() == "sqlite" else dict(connect_args=dict(connect_timeout=10))
+    # Optuna 4.9 renamed RetryFailedTrialCallback (which queues a stale trial's copy again)
+    retry = getattr(optuna.storages, "RetryHeartbeatStaleTrialCallback", None) or optuna.storages.RetryFailedTrialCallback
     try:
         return optuna.storages.RDBStorage(
             url,
             engine_kwargs=engine_kwargs,
             heartbeat_interval=heartbeat_interval,
             grace_period=grace_period,
-            heartbeat_stale_trial_callback=optuna.storages.RetryFailedTrialCallback(),
+            heartbeat_stale_trial_callback=retry(),
         )
     except (sqlalchemy.exc.SQLAlchemyError, ImportError) as error:
         cause = str(getattr(error, "orig", None) or error).strip().splitlines()
@@ -238,7 +242,7 @@ def enqueue(study: optuna.Study, runs: list[Run], settings: dict[str, Any]) -> i
     else:
         for trial in study.get_trials(deepcopy=False, states=(RUNNING,)):
             study.tell(trial.number, state=optuna.trial.TrialState.FAIL)
-            print(f"{queued_key(study, trial.number)}: its worker left it running; queued again", flush=True)
+            print(f"{queued_key(study, trial.number)}: left running by a worker that is gone; marked failed", flush=True)
     trials = study.get_trials(deepcopy=False, states=(WAITING, RUNNING))
     active = {t.system_attrs.get("fixed_params", {}).get("point") for t in trials}
     todo = [run for run in runs if run.key not in active and not run.finished]
@@ -275,47 +279,56 @@ def work(
     waiting and, on a storage with heartbeats, none is running elsewhere either (a running one may go stale and
     come back to the queue). A finished run is not trained again. Returns the keys of the runs that failed.
     """
+    from optuna.storages._heartbeat import get_heartbeat_thread  # the heartbeat of study.optimize's trials
+
     study = optuna.load_study(study_name=study.study_name, storage=study._storage)  # this thread's own
     failed: list[str] = []
-
-    def objective(trial: optuna.Trial) -> float:
-        key = queued_key(study, trial.number)
-        if key is None:  # another worker took the last waiting run first: this trial holds none
-            raise optuna.TrialPruned("no run was waiting")
-        trial.set_user_attr("point", key)
-        try:
-            run = resolve(key)
-        except RunFailed:
-            failed.append(key)
-            raise
-        with run.lock(poll) as lock:
-            if run.finished:
-                print(f"{key}: finished already", flush=True)
-                return 0.0
-            resumes = run.checkpoint_step()
-            print(f"{key}: training" + (f", resuming at {resumes:,} steps" if resumes else ""), flush=True)
-            code = run.launch(lock)
-        if code != 0:
-            failed.append(key)
-            raise RunFailed(f"{key} exited with {code}, see {run.log}")
-        if on_finished is not None:
-            on_finished(run)
-        print(f"{key}: finished", flush=True)
-        return 0.0
-
     while True:
+        if heals(study):
+            optuna.storages.fail_stale_trials(study)
         if not study.get_trials(deepcopy=False, states=(WAITING,)):
             if heals(study) and study.get_trials(deepcopy=False, states=(RUNNING,)):
-                optuna.storages.fail_stale_trials(study)
                 time.sleep(poll)
                 continue
             return failed
-        try:
-            study.optimize(objective, n_trials=1, catch=(RunFailed,))
-        except optuna.exceptions.UpdateFinishedTrialError:
-            # The queue gave this run up while it trained (no heartbeat for a grace period) and queued it again;
-            # the run lock kept the next worker off it until now, and that worker finds it finished
-            print("a run was queued again while it trained; the worker that took it finds it finished", flush=True)
+        trial = study.ask()  # pops the next waiting trial, atomically
+        key = queued_key(study, trial.number)
+        if key is None:  # another worker took the last waiting run first: this trial holds none
+            study.tell(trial, state=optuna.trial.TrialState.PRUNED)
+            continue
+        trial.set_user_attr("point", key)
+        with get_heartbeat_thread(trial._trial_id, study._storage):
+            try:
+                train(resolve(key), poll, on_finished)
+                state = optuna.trial.TrialState.COMPLETE
+            except RunFailed as error:
+                print(error, flush=True)
+                failed.append(key)
+                state = optuna.trial.TrialState.FAIL
+            except BaseException:
+                study.tell(trial, state=optuna.trial.TrialState.FAIL, skip_if_finished=True)
+                raise
+        if next(t for t in study.get_trials(deepcopy=False) if t.number == trial.number).state != RUNNING:
+            # The queue gave this trial up while the run trained (no heartbeat for a grace period: an unreachable
+            # database, a suspended node) and queued the run again; its lock kept the next worker off it until now
+            print(f"{key}: the queue gave it up while it trained; the worker that took it finds it done", flush=True)
+        study.tell(trial, 0.0 if state == optuna.trial.TrialState.COMPLETE else None, state=state, skip_if_finished=True)
+
+
+def train(run: Run, poll: float, on_finished: Callable[[Run], None] | None) -> None:
+    """Train a run to its end under its lock, unless it is finished; a :class:`RunFailed` if its process fails."""
+    with run.lock(poll) as lock:
+        if run.finished:
+            print(f"{run.key}: finished already", flush=True)
+            return
+        resumes = run.checkpoint_step()
+        print(f"{run.key}: training" + (f", resuming at {resumes:,} steps" if resumes else ""), flush=True)
+        code = run.launch(lock)
+    if code != 0:
+        raise RunFailed(f"{run.key}: failed (exit status {code}, see {run.log})")
+    if on_finished is not None:
+        on_finished(run)
+    print(f"{run.key}: finished", flush=True)
 
 
 def run_queue(
