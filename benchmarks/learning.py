@@ -12,7 +12,10 @@ algorithm plus hyperparameter overrides on top of its preset). Every (row, seed)
 (an ordinary rl-zoo3 run folder: ``evaluations.npz``, monitor CSV, tensorboard, config). ``run``
 skips finished runs and resumes interrupted ones from their last checkpoint, so the same command
 continues a grid after a reboot; runs start seed by seed, so a partial grid is balanced across rows.
-Evaluation is rl-zoo3's: deterministic actions on a separate env, every ``eval_freq`` env steps.
+The runs are those of ``zoo_scripts/runner.py``, the grid's runner: ``--workers`` threads take them from
+its queue, which ``--storage``, ``--study-name`` and ``--join`` share across machines
+(``docs/guides/cluster.md``). Evaluation is rl-zoo3's: deterministic actions on a separate env, every
+``eval_freq`` env steps.
 
 A finished run's evaluations are also kept in the repository, in
 ``docs/results/learning_runs/<protocol>/<env>/<row>/seed<seed>.json`` (steps, per-episode returns,
