@@ -1009,32 +1009,33 @@ class Claim:
     b_protocol: str = ""
 
 
-def verdict(folder: Path, claim: Claim) -> tuple[str, str, str]:
+def verdict(folder: Path, claim: Claim) -> tuple[str, str, str, str]:
     """
-    ``a``'s and ``b``'s IQM [95 % CI] cells and the verdict: reproduced (``a``'s interval above ``b``'s), not
-    reproduced at this budget (below), inconclusive (the intervals overlap), or in progress (seeds missing).
-    Each seed scores its mean over the protocol's final window.
+    ``a``'s and ``b``'s IQM [95 % CI] cells, P(a seed of ``a`` beats one of ``b``) and the verdict: reproduced
+    (``a``'s interval above ``b``'s), not reproduced at this budget (below), inconclusive (the intervals overlap), or
+    in progress (seeds missing). Each seed scores its mean over the protocol's final window.
     """
     spec = PROTOCOLS[claim.protocol]
     b_protocol = claim.b_protocol or claim.protocol
     a, b = final_scores(folder, claim.protocol, claim.a), final_scores(folder, b_protocol, claim.b)
-    cells = iqm_cell(a), iqm_cell(b)
-    missing = (len(spec.seeds) - len(a), len(PROTOCOLS[b_protocol].seeds) - len(b))
-    if any(missing):
+    a_ci, b_ci = (iqm_with_ci(x) if len(x) else None for x in (a, b))
+    cells = tuple("{:.0f} [{:.0f}, {:.0f}]".format(*ci) if ci else "-" for ci in (a_ci, b_ci))
+    beats = f"{probability_of_improvement(a, b):.2f}" if len(a) and len(b) else "-"
+    if a_ci is None or b_ci is None or len(a) < len(spec.seeds) or len(b) < len(PROTOCOLS[b_protocol].seeds):
         done = f"{len(a)} of {len(spec.seeds)} and {len(b)} of {len(PROTOCOLS[b_protocol].seeds)} seeds"
-        return (*cells, f"in progress ({done} finished)")
-    (_, a_low, a_high), (_, b_low, b_high) = iqm_with_ci(a), iqm_with_ci(b)
-    if a_low > b_high:
-        return (*cells, "reproduced")
-    if a_high < b_low:
-        return (*cells, "not reproduced at this budget")
-    return (*cells, "inconclusive (intervals overlap)")
+        return (*cells, beats, f"in progress ({done} finished)")
+    if a_ci[1] > b_ci[2]:
+        return (*cells, beats, "reproduced")
+    if a_ci[2] < b_ci[1]:
+        return (*cells, beats, "not reproduced at this budget")
+    return (*cells, beats, "inconclusive (intervals overlap)")
 
 
 def claims_table(folder: Path, claims: tuple[Claim, ...]) -> str:
     lines = [
-        "| claim | protocol | a | b | a: IQM [95 % CI] | b: IQM [95 % CI] | verdict | for scale |",
-        "|---|---|---|---|---|---|---|---|",
+        "| claim | protocol | a | b | a: IQM [95 % CI] | b: IQM [95 % CI] | P(a seed of a beats one of b) | verdict"
+        " | for scale |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for claim in claims:
         spec = PROTOCOLS[claim.protocol]

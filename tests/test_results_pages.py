@@ -1,0 +1,123 @@
+"""The results pages of benchmarks/learning.py: budgets with 6 envs, the claims' verdicts, cost and controller tables,
+pages from the archive alone; and grid_point's trace, which they read, across a resume."""
+
+import itertools
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import benchmarks.learning as learning
+from benchmarks.learning import ROOT, Claim, at_budget
+
+
+@pytest.fixture
+def archive(tmp_path, monkeypatch):
+    """
+    An empty archive in a temporary folder, and a writer of its records (one per finished run). The bootstrap
+    draws 300 resamples instead of 5 000 (the intervals here are far apart or far overlapping).
+    """
+    monkeypatch.setattr(learning, "ARCHIVE", tmp_path / "archive")
+    bootstrap = learning.iqm_with_ci
+    monkeypatch.setattr(learning, "iqm_with_ci", lambda scores, reps=5000, seed=0: bootstrap(scores, min(reps, 300), seed))
+
+    def write(protocol, row, seed, returns, trace=None, steps=None):
+        spec = learning.PROTOCOLS[protocol]
+        steps = steps if steps is not None else [spec.eval_freq * (i + 1) for i in range(len(returns))]
+        record = dict(protocol=protocol, env=spec.env, row=row, seed=seed, commit="test", timesteps=list(steps))
+        record.update(results=[[float(r)] * 2 for r in returns], ep_lengths=[[1, 1] for _ in returns])
+        if trace is not None:
+            record["trace"] = trace
+        path = learning.archive_file(protocol, row, seed)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(record))
+
+    return write
+
+
+def test_an_evaluation_of_six_envs_counts_at_the_budget_it_lands_next_to():
+    # rl-zoo3 evaluates every 25 000 // 6 = 4 166 rollout steps of 6 envs: at 24 996, 49 992, ..., 499 920
+    steps = np.arange(1, 21) * 4166 * 6
+    assert at_budget(steps, 25_000, 25_000) == 0
+    assert at_budget(steps, 500_000, 25_000) == 19
+    assert at_budget(steps, 512_500, 25_000) is None  # half an evaluation away is no evaluation of that budget
+    assert at_budget(np.arange(1, 11) * 1000, 6000, 1000) == 5  # one env: exact
+
+
+def test_a_claim_is_reproduced_only_when_the_intervals_separate(archive):
+    claim = Claim("adaptive beats the baseline", "paper-swimmer", "exp-adaptive", "dsac-t")
+    low, high = [30.0, 32.0, 35.0, 31.0], [140.0, 150.0, 155.0, 148.0]
+    for seed in range(4):
+        archive("paper-swimmer", "dsac-t", seed, [low[seed]] * 40)
+    assert learning.verdict(None, claim)[3] == "in progress (0 of 4 and 4 of 4 seeds finished)"
+    for seed in range(4):
+        archive("paper-swimmer", "exp-adaptive", seed, [high[seed]] * 40)
+    a, b, beats, verdict = learning.verdict(None, claim)
+    assert verdict == "reproduced" and a.startswith("149 [") and b.startswith("32 [") and beats == "1.00"
+    for seed in range(4):
+        archive("paper-swimmer", "exp-adaptive", seed, [low[seed] - 20] * 40)
+    assert learning.verdict(None, claim)[2:] == ("0.00", "not reproduced at this budget")
+    for seed in range(4):
+        archive("paper-swimmer", "exp-adaptive", seed, [low[(seed + 1) % 4] + 0.5] * 40)
+    assert learning.verdict(None, claim)[3] == "inconclusive (intervals overlap)"
+
+
+def test_the_cost_table_reads_cpu_hours_from_the_trace(archive):
+    # 0.043 CPU seconds per env step; the return first reaches 2000 at the 6th evaluation, 150 000 steps
+    trace = [dict(step=s, cpu_seconds=s * 0.043, alpha=0.1) for s in range(25_000, 250_001, 25_000)]
+    for seed in range(3):
+        archive("humanoid", "dsac", seed, [400, 900, 1500, 1800, 1900, 2100 + seed, 2400, 2500, 2600, 2700], trace)
+    table = learning.cost_table(None, "humanoid")
+    line = next(line for line in table.splitlines() if line.startswith("| dsac |"))
+    # 250 000 * 0.043 s = 2.99 h, 1 / 0.043 = 23.3 steps per second, 150 000 * 0.043 s = 1.79 h
+    assert line == "| dsac | 2.99 [2.99, 2.99] | 23.3 | 1.79 (3 of 3) | 3 |"
+    assert not any(line.startswith("| sac |") for line in table.splitlines())  # no run, no line
+
+
+def test_the_trace_table_says_when_the_controller_settled_at_its_clamp(archive):
+    # alpha halves each epoch from 0.2 until it reaches alpha_min (1e-4) at 11 000 steps, then stays there
+    steps = list(range(1000, 500_001, 1000))
+    alphas = [max(0.2 * 0.5 ** (i + 1), 1e-4) for i in range(len(steps))]
+    trace = [dict(step=s, cpu_seconds=s / 100, alpha=a, epoch=i + 1, V=0.9, in_band=False) for i, (s, a) in
+             enumerate(zip(steps, alphas, strict=True))]  # fmt: skip
+    archive("paper-humanoid", "exp-adaptive", 0, [100.0] * 20, trace, steps=[int(s) for s in np.arange(1, 21) * 24_996])
+    table = learning.trace_table(None, "paper-humanoid")
+    line = next(line for line in table.splitlines() if line.startswith("| exp-adaptive | 0 |"))
+    assert line == "| exp-adaptive | 0 | 0.0001 / 0.0001 / 0.0001 | 500 | 0% / 0% | 100% | 11,000 |"
+    assert learning.plot_traces(None, "paper-humanoid", archive_png := learning.ARCHIVE / "alpha.png")
+    assert archive_png.stat().st_size > 10_000
+
+
+def test_a_page_is_written_from_the_archive_alone_and_reads_the_same_on_a_rerun(archive, tmp_path):
+    for seed in range(4):
+        archive("paper-swimmer", "dsac-t", seed, np.linspace(20, 40 + seed, 40))
+    first = learning.page_text("paper", tmp_path / "out")
+    assert first == learning.page_text("paper", tmp_path / "out")
+    assert "**In progress**: 4 of 8 runs finished" in first and "- exp-adaptive seed 3" in first
+    assert "python benchmarks/learning.py report --page paper" in first
+    assert (tmp_path / "out" / "learning_paper-swimmer.png").is_file()
+
+
+def test_a_resumed_run_keeps_its_cpu_seconds_and_every_training_episode(tmp_path):
+    """grid_point's trace continues from the checkpoint: no step counted twice, every episode once."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    command = [
+        sys.executable, "-m", "zoo_scripts.grid_point", "--env", "Pendulum-v1", "--variant", "dsac", "--algo",
+        "dsac", "--seed", "0", "-f", str(tmp_path), "--eval-freq", "200", "--eval-episodes", "1",
+        "--checkpoint-freq", "400", "--trace-freq", "100", "--hyperparams-json", json.dumps(dict(learning_starts=100)),
+    ]  # fmt: skip
+    subprocess.run([*command, "-n", "600"], check=True, env=env, capture_output=True)
+    run = tmp_path / "Pendulum-v1" / "dsac" / "seed0" / "dsac" / "Pendulum-v1_1"
+    assert json.loads((run / "checkpoint" / "trace.json").read_text())["records"][-1]["step"] == 400
+    subprocess.run([*command, "-n", "1000"], check=True, env=env, capture_output=True)
+    trace = json.loads((run / "trace.json").read_text())
+    steps = [r["step"] for r in trace["records"]]
+    assert steps == list(range(100, 1001, 100))  # the steps 401-600 of the first process are not counted twice
+    cpu = [r["cpu_seconds"] for r in trace["records"]]
+    assert all(b >= a for a, b in itertools.pairwise(cpu)) and cpu[-1] > 0
+    assert trace["train_episodes"]["end_step"] == [200, 400, 600, 800, 1000]  # Pendulum's episodes: 200 steps
+    assert len(trace["train_episodes"]["returns"]) == 5
+    assert 0 < trace["records"][-1]["alpha"] < 1  # alpha learned from 1.0
