@@ -1164,15 +1164,19 @@ def page_text(name: str, output: Path) -> str:
     return "\n".join(lines) + "\n".join(sections)
 
 
-def study_command(folder: Path) -> list[str]:
-    """One worker of :data:`TUNING`'s study: ``python -m sb3_dsac.train`` (rl-zoo3's train with ``--algo dsac``)."""
+def study_command(folder: Path, worker: int) -> list[str]:
+    """
+    One worker of :data:`TUNING`'s study: ``python -m sb3_dsac.train`` (rl-zoo3's train with ``--algo dsac``). Each
+    worker has its own ``--seed`` (TUNING's seed plus its number): rl-zoo3 seeds the TPE sampler with it, and two
+    workers of one seed sample the same trials.
+    """
     spec, study = TUNING, folder / "tuning-pendulum" / "study"
     return [
         sys.executable, "-m", "sb3_dsac.train", "--algo", "dsac", "--env", spec["env"], "-optimize",
         "--n-trials", str(spec["n_trials"]), "--max-total-trials", str(spec["n_trials"]), "--n-jobs", "1",
         "--sampler", "tpe", "--pruner", "median", "--n-startup-trials", str(spec["n_startup_trials"]),
         "-n", str(spec["n_timesteps"]), "--n-evaluations", str(spec["n_evaluations"]),
-        "--eval-episodes", str(spec["eval_episodes"]), "--seed", str(spec["seed"]), "--num-threads", "1",
+        "--eval-episodes", str(spec["eval_episodes"]), "--seed", str(spec["seed"] + worker), "--num-threads", "1",
         "--storage", str(study / "study.log"), "--study-name", f"dsac-{spec['env']}", "-f", str(study / "runs"),
         "--no-optim-plots",
     ]  # fmt: skip
@@ -1180,32 +1184,41 @@ def study_command(folder: Path) -> list[str]:
 
 def tune(folder: Path, workers: int) -> Path:
     """
-    Run :data:`TUNING`'s study with ``workers`` processes on one journal storage (a rerun tops the study up to its
-    trials), then write :data:`STUDY_FILE`: every trial (number, state, value, params) and the best one's settings.
+    Run :data:`TUNING`'s study with ``workers`` processes on one journal storage, then write :data:`STUDY_FILE`: every
+    trial (number, state, value, params) and the best one's settings. A rerun tops the study up to its trials: the
+    trials a killed worker left RUNNING (a journal file has no heartbeat) are failed first, so that rl-zoo3, which
+    counts running trials towards ``--max-total-trials``, runs others in their place.
     """
     import optuna
 
     from sb3_dsac.zoo import convert_dsac_params
 
-    command = study_command(folder)
-    storage = Path(command[command.index("--storage") + 1])
-    storage.parent.mkdir(parents=True, exist_ok=True)
+    commands = [study_command(folder, worker) for worker in range(workers)]
+    storage_path = Path(commands[0][commands[0].index("--storage") + 1])
+    name = commands[0][commands[0].index("--study-name") + 1]
+    storage_path.parent.mkdir(parents=True, exist_ok=True)
+
+    def storage() -> optuna.storages.JournalStorage:
+        return optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(storage_path)))
+
+    if storage_path.is_file():
+        study = optuna.load_study(study_name=name, storage=storage())
+        for trial in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+            study._storage.set_trial_state_values(trial._trial_id, optuna.trial.TrialState.FAIL)
+            print(f"trial {trial.number} was left running by a killed worker: failed, another runs in its place")
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
     processes = []
-    for worker in range(workers):
-        with open(storage.parent / f"worker{worker}.log", "a") as log:
+    for worker, command in enumerate(commands):
+        with open(storage_path.parent / f"worker{worker}.log", "a") as log:
             processes.append(subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env))
         time.sleep(10)  # the first worker creates the study
     codes = [process.wait() for process in processes]
     if any(codes):
-        raise SystemExit(f"a study worker failed ({codes}); see {storage.parent}/worker*.log")
-    backend = optuna.storages.journal.JournalFileBackend(str(storage))
-    study = optuna.load_study(
-        study_name=command[command.index("--study-name") + 1], storage=optuna.storages.JournalStorage(backend)
-    )
+        raise SystemExit(f"a study worker failed ({codes}); see {storage_path.parent}/worker*.log")
+    study = optuna.load_study(study_name=name, storage=storage())
     best = study.best_trial
     record = dict(
-        study=study.study_name, command=" ".join(command[1:]), **TUNING,
+        study=study.study_name, commands=[" ".join(command[1:]) for command in commands], **TUNING,
         trials=[dict(number=t.number, state=t.state.name, value=t.value, params=t.params) for t in study.trials],
         best_trial=dict(number=best.number, value=best.value, params=best.params),
         best_hyperparams=convert_dsac_params(best.params),
