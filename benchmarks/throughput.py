@@ -7,7 +7,8 @@ timed chunks of ``--chunk`` steps run interleaved, A B C A B C ..., so a noisy n
 machine hurts every algorithm alike. The table reports the median steps/s over the rounds and,
 for each pair, the median over the rounds of the ratio within a round (paired: neighbouring chunks
 share the machine's noise, which here drifts by 2x within minutes; many short rounds, e.g.
-``--chunk 50 --rounds 20``, pair best). One thread (``torch.set_num_threads(1)``), as the README explains.
+``--chunk 50 --rounds 20``, pair best). One thread (``torch.set_num_threads(1)``), as the speed guide
+(docs/guide/speed.md) explains.
 
     python benchmarks/throughput.py --envs Humanoid-v4 Swimmer-v5 --nets sb3 paper --algos dsac dsac-quantile sac tqc
 

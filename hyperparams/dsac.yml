@@ -6,7 +6,7 @@
 # Table 2 set (5 x 256 GELU, buffer 5e5, batch 256, gamma 0.99, policy delay 2, tau 0.001,
 # reward scale 0.2, clip bound 10, 6 actor envs) with its best variant, the exponential
 # variance-adaptive controller, as a YAML callback. The other four variants of the paper are
-# `-params` overrides (README, "rl-zoo3"), for example the DSAC-T baseline:
+# `-params` overrides (docs: guide/rl_zoo.md), for example the DSAC-T baseline:
 #   python -m rl_zoo3.train --algo dsac --env Swimmer-v4 -params callback:None
 
 Pendulum-v1:
@@ -43,7 +43,7 @@ paper-table-2: &paper-table-2
   callback:
     - sb3_dsac.callbacks.ExponentialAdaptiveAlpha:
         beta: 1.0
-        # The critic loss, relative to its first epoch after learning starts (README, "The scale of V")
+        # The critic loss, relative to its first epoch after learning starts (docs: guide/controllers.md, "The scale of V")
         variance_source: critic_loss
         variance_scale: relative
         window: 1000
