@@ -1032,21 +1032,21 @@ def verdict(folder: Path, claim: Claim) -> tuple[str, str, str, str]:
 
 
 def claims_table(folder: Path, claims: tuple[Claim, ...]) -> str:
+    """One line per claim: where it is measured, a against b, their IQM [95 % CI], P(a beats b), the verdict."""
     lines = [
-        "| claim | protocol | a | b | a: IQM [95 % CI] | b: IQM [95 % CI] | P(a seed of a beats one of b) | verdict"
-        " | for scale |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| claim | a against b | a | b | P(a seed of a beats one of b) | verdict | for scale |",
+        "|---|---|---|---|---|---|---|",
     ]
     for claim in claims:
         spec = PROTOCOLS[claim.protocol]
-        where = f"`{claim.protocol}` ({spec.env}, {spec.n_timesteps:,} steps)"
+        where = f"{claim.text} (`{claim.protocol}`: {spec.env}, {spec.n_timesteps:,} steps)"
         b = row_label(claim.protocol, claim.b_protocol or claim.protocol, claim.b)
-        cells = [claim.text, where, claim.a, b, *verdict(folder, claim), claim.anchor or "-"]
+        cells = [where, f"{claim.a} against {b}", *verdict(folder, claim), claim.anchor or "-"]
         lines.append("| " + " | ".join(cells) + " |")
     lines += [
         "",
-        "Each seed scores its mean deterministic evaluation return over its protocol's last evaluations (the"
-        " final-window column of the protocol's table); a claim is reproduced when a's 95 % stratified-bootstrap"
+        "a and b: IQM [95 % CI] of the seeds' mean deterministic evaluation return over the protocol's last"
+        " evaluations (the final-window column of its table). A claim is reproduced when a's 95 % stratified-bootstrap"
         " interval lies above b's, not reproduced when it lies below, inconclusive when they overlap.",
     ]
     return "\n".join(lines)
@@ -1061,6 +1061,8 @@ class Page:
     preamble: str
     protocols: tuple[str, ...]
     claims: tuple[Claim, ...] = ()
+    #: Rerun steps before the runs (a command and what it does), e.g. a study whose result a protocol's row reads
+    first_steps: tuple[str, ...] = ()
 
 
 def mujoco_claims(protocol: str) -> tuple[Claim, ...]:
@@ -1133,6 +1135,11 @@ PAGES: dict[str, Page] = {
                 "dsac",
             ),
         ),
+        first_steps=(
+            "the Optuna study, whose best trial is `tuning-pendulum`'s `dsac-tuned` row (it writes"
+            " `docs/results/tuning_pendulum.json`, to commit before the runs): `python benchmarks/learning.py tune"
+            " --workers 2 -f logs/learning`",
+        ),
     ),
 }
 
@@ -1151,6 +1158,7 @@ def page_text(name: str, output: Path) -> str:
     lines += [
         "## Rerun",
         "",
+        *(f"- {step}" for step in page.first_steps),
         f"- the runs (finished runs are skipped, interrupted ones resume from their checkpoints):"
         f" `python benchmarks/learning.py run --protocols {protocols} --workers 2 -f logs/learning`",
         f"- copy finished runs into the archive: `python benchmarks/learning.py collect --protocols {protocols}"
@@ -1161,7 +1169,7 @@ def page_text(name: str, output: Path) -> str:
         "",
     ]
     sections = [report(None, protocol, output) for protocol in page.protocols]  # type: ignore[arg-type]
-    return "\n".join(lines) + "\n".join(sections)
+    return "\n".join(lines) + "\n" + "\n".join(sections)
 
 
 def study_command(folder: Path, worker: int) -> list[str]:

@@ -128,7 +128,9 @@ def test_the_final_window_averages_each_seeds_last_evaluations(tmp_path, monkeyp
     assert learning.scores_at(folder, "hopper", "dsac", 100_000) == pytest.approx([10.0, 900.0])
     assert learning.final_scores(folder, "hopper", "dsac") == pytest.approx([(1200 + 10) / 3, (1200 + 900) / 3])
     text = learning.report(folder, "hopper", tmp_path / "out")
-    assert "| mean of 90,000-100,000 |" in text.splitlines()[2]
+    header = next(line for line in text.splitlines() if line.startswith("| row | what it changes |"))
+    assert "| mean of 90,000-100,000 |" in header
+    assert "**In progress**: 2 of 20 runs finished" in text  # the 18 others are listed as not finished
     assert "last 3 evaluations (90,000 to 100,000 steps)" in text
 
 
