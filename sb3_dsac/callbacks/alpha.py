@@ -422,7 +422,7 @@ class AlphaController(BaseCallback, ABC):
         warnings.warn(
             f"{type(self).__name__}: alpha has been at {bound}={alpha:g} for {self.state.epochs_at_clamp} epochs, the rule "
             f"pushing it there (V={variance:.3g}, band [{self.v_low:g}, {self.v_high:g}]): the controller is not adapting; "
-            "check the scale of V (variance_scale, the README's V table) or the band",
+            "check the scale of V (variance_scale, the controllers guide's table of V) or the band",
             stacklevel=2,
         )
 

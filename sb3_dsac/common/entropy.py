@@ -128,7 +128,7 @@ class EntropyCoefficient:
 
 class SavedFrozenFlag:
     """
-    The dual update's switch as files of main at e636a5d saved it: the tensor
+    The dual update's switch as development files before 0.2.0 saved it: the tensor
     ``temperature.frozen_flag``, which SB3's ``load`` restores by assigning its ``.data`` (on the
     model's device). Assigning here sets the plain :attr:`EntropyCoefficient.frozen` instead.
     """

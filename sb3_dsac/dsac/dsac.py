@@ -427,7 +427,7 @@ class DSAC(OffPolicyAlgorithm):
         self.target_entropy = self._resolve_target_entropy()
         alpha_lr = self.lr_schedule(1) if self.ent_coef_learning_rate is None else self.ent_coef_learning_rate
         self.temperature = EntropyCoefficient(self.ent_coef, self.target_entropy, alpha_lr, self.device)
-        # The dual update's switch, saved as a plain attribute (files of main at e636a5d kept it as the
+        # The dual update's switch, saved as a plain attribute (development files before 0.2.0 kept it as the
         # tensor temperature.frozen_flag, which load then assigns: see EntropyCoefficient.frozen_flag)
         self.temperature.frozen = bool(self.__dict__.pop("ent_coef_frozen", False))
         # Negative: not initialised yet, the first batch sets it (DSAC-T)
