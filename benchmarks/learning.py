@@ -289,8 +289,8 @@ PROTOCOLS: dict[str, Protocol] = {
             ),
         },
     ),
-    # Issue 26, item 1. Cost: 78 ms per rollout step of 6 envs on a slow day, 83 334 steps: ~1.8 CPU hours a run,
-    # ~14.5 for the protocol (8 runs)
+    # Issue 26, item 1. Cost, from the first runs' traces: 54 ms of CPU per rollout step of 6 envs, evaluations
+    # included (the issue measured 78 on a slow day), 83 334 steps: ~1.3 CPU hours a run, ~10 for the protocol (8 runs)
     "paper-humanoid": Protocol(
         env="Humanoid-v4",
         n_timesteps=500_000,
