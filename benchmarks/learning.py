@@ -50,7 +50,7 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:  # run as ``python benchmarks/learning.py``: the repository's zoo_scripts
     sys.path.insert(0, str(ROOT))
 
-from zoo_scripts.runner import Run, RunFailed, add_queue_arguments, run_queue  # noqa: E402
+from zoo_scripts.runner import Run, RunFailed, add_queue_arguments, run_queue, with_repository_on_path  # noqa: E402
 
 #: The finished runs' evaluations, committed (see the module docstring)
 ARCHIVE = ROOT / "docs" / "results" / "learning_runs"
@@ -308,8 +308,8 @@ PROTOCOLS: dict[str, Protocol] = {
         cost_target=50,
         **PAPER_CADENCE,
     ),
-    # Issue 26, item 4: the study's best settings against the preset, on seeds 10-19 (the study trains unseeded
-    # models on seed 0's envs). Cost: ~20 runs of 2-3 CPU minutes
+    # Issue 26, item 4: the study's best settings against the preset, on seeds 10-19 (the study's workers run
+    # on seeds 0 and 1). Cost: ~20 runs of 2-3 CPU minutes
     "tuning-pendulum": Protocol(
         **{**PENDULUM, "seeds": tuple(range(10, 20))},
         budgets=(2000, 4000, 6000, 10_000),
@@ -1084,6 +1084,25 @@ PAGES: dict[str, Page] = {
         protocols=("pendulum", "idp", "hopper", "hopper-heldout"),
         claims=sum((mujoco_claims(p) for p in ("pendulum", "idp", "hopper", "hopper-heldout")), ()),
     ),
+    "rerun/learning": Page(
+        title="Learning benchmark, rerun into the archive",
+        preamble=(
+            "Every protocol of the learning benchmark and its ablations, rerun with its runs archived in"
+            " `docs/results/learning_runs/` (each JSON names the commit it ran on). `ablation-pendulum`'s ten-seed"
+            " tables from before the archive stand in `../ablation_pendulum.md`. A protocol in progress lists the runs"
+            " it still lacks; `python benchmarks/learning.py list --protocols NAME` says how far each has got."
+        ),
+        protocols=("pendulum", "precision-pendulum", "order-pendulum", "idp", "hopper", "ablation-hopper"),
+    ),
+    "rerun/controller": Page(
+        title="Exponential adaptive controller on Pendulum-v1: gain, band, floor and the scale of V",
+        preamble=(
+            "The exponential variance-adaptive controller of `pendulum`'s `dsac-exp-adaptive` row with one setting"
+            " changed per row, next to that row and the preset. Why these rows and what each controller did per run:"
+            " `../exp_adaptive_pendulum.md`."
+        ),
+        protocols=("controller-pendulum",),
+    ),
     "paper": Page(
         title="The paper's tasks: Humanoid-v4 and Swimmer-v4",
         preamble=(
@@ -1214,7 +1233,7 @@ def tune(folder: Path, workers: int) -> Path:
         for trial in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
             study._storage.set_trial_state_values(trial._trial_id, optuna.trial.TrialState.FAIL)
             print(f"trial {trial.number} was left running by a killed worker: failed, another runs in its place")
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
+    env = with_repository_on_path()
     processes = []
     for worker, command in enumerate(commands):
         with open(storage_path.parent / f"worker{worker}.log", "a") as log:
