@@ -50,6 +50,7 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:  # run as ``python benchmarks/learning.py``: the repository's zoo_scripts
     sys.path.insert(0, str(ROOT))
 
+from zoo_scripts.grid import VARIANTS  # noqa: E402
 from zoo_scripts.runner import Run, RunFailed, add_queue_arguments, run_queue, with_repository_on_path  # noqa: E402
 
 #: The finished runs' evaluations, committed (see the module docstring)
@@ -144,6 +145,11 @@ HOPPER: dict[str, Any] = dict(
 PAPER_ROWS: dict[str, Row] = {
     "dsac-t": Row("dsac", dict(callback=None), "DSAC-T baseline: the Table 2 preset without its controller (auto alpha)"),
     "exp-adaptive": Row("dsac", note="the Table 2 preset as shipped: exponential variance-adaptive alpha"),
+}
+#: Issue 26, item 5 (after items 1-4): the paper's linear variance-adaptive rule on the same preset (the grid's
+#: lin-adaptive variant), in protocols of their own so that the runs of items 1-4 go first
+LINEAR_ROWS: dict[str, Row] = {
+    "lin-adaptive": Row("dsac", VARIANTS["lin-adaptive"]["params"], "the Table 2 preset, linear variance-adaptive alpha")
 }
 #: The paper protocols' evaluation and checkpoint cadence (env steps; with 6 envs each lands within 6 steps of these)
 PAPER_CADENCE: dict[str, Any] = dict(eval_freq=25_000, eval_episodes=10, final_window=3, seeds=tuple(range(4)))
@@ -308,6 +314,26 @@ PROTOCOLS: dict[str, Protocol] = {
         cost_target=50,
         **PAPER_CADENCE,
     ),
+    # Issue 26, item 5: the linear adaptive rule next to paper-humanoid's and paper-swimmer's rows (~1.3 and ~2 CPU
+    # hours a run), and SAC's 2 x 256 ReLU nets next to humanoid's class defaults (they decide DSAC's default nets)
+    "paper-humanoid-linear": Protocol(
+        env="Humanoid-v4",
+        n_timesteps=500_000,
+        budgets=(100_000, 250_000, 500_000),
+        rows=LINEAR_ROWS,
+        compare_with=(("paper-humanoid", "dsac-t"), ("paper-humanoid", "exp-adaptive")),
+        cost_target=1000,
+        **PAPER_CADENCE,
+    ),
+    "paper-swimmer-linear": Protocol(
+        env="Swimmer-v4",
+        n_timesteps=1_000_000,
+        budgets=(250_000, 500_000, 1_000_000),
+        rows=LINEAR_ROWS,
+        compare_with=(("paper-swimmer", "dsac-t"), ("paper-swimmer", "exp-adaptive")),
+        cost_target=50,
+        **PAPER_CADENCE,
+    ),
     # Issue 26, item 4: the study's best settings against the preset, on seeds 10-19 (the study's workers run
     # on seeds 0 and 1). Cost: ~20 runs of 2-3 CPU minutes
     "tuning-pendulum": Protocol(
@@ -334,6 +360,25 @@ PROTOCOLS: dict[str, Protocol] = {
             ),
             "sac": SAC,
             "tqc": TQC,
+        },
+    ),
+    "humanoid-nets": Protocol(
+        env="Humanoid-v4",
+        n_timesteps=250_000,
+        seeds=tuple(range(3)),
+        eval_freq=25_000,
+        eval_episodes=10,
+        budgets=(100_000, 175_000, 250_000),
+        final_window=3,
+        cost_target=2000,
+        compare_with=(("humanoid", "dsac"), ("humanoid", "sac"), ("humanoid", "tqc")),
+        rows={
+            "dsac-relu-2x256": Row(
+                "dsac",
+                {"policy_kwargs": "dict(net_arch=[256, 256], activation_fn=nn.ReLU)"},
+                "the class defaults but SAC's 2 x 256 ReLU nets (DSAC-T's 3 x 256 GELU are the default)",
+                conf="dsac_class_defaults.yml",
+            )
         },
     ),
 }
@@ -1114,10 +1159,20 @@ PAGES: dict[str, Page] = {
             ' `DSAC("MlpPolicy", "Humanoid-v4")` with the class defaults (and rl-zoo3\'s 10 000-step warm-up), next to'
             " SB3 SAC and sb3-contrib TQC with rl-zoo3's Humanoid presets, at one update per env step."
             " `tuning-pendulum` replays the best trial of an Optuna study (`python benchmarks/learning.py tune`) against"
-            " the preset on seeds the study never used. The anchors are the paper's Figures 2-3 and rl-zoo3's"
+            " the preset on seeds the study never used. Run after those: `paper-humanoid-linear` and"
+            " `paper-swimmer-linear` (the paper's linear variance-adaptive rule on the same preset) and `humanoid-nets`"
+            " (the class defaults with SAC's 2 x 256 ReLU nets). The anchors are the paper's Figures 2-3 and rl-zoo3's"
             " published scores, at other budgets: for scale, not for the verdicts."
         ),
-        protocols=("paper-humanoid", "paper-swimmer", "humanoid", "tuning-pendulum"),
+        protocols=(
+            "paper-humanoid",
+            "paper-swimmer",
+            "humanoid",
+            "tuning-pendulum",
+            "paper-humanoid-linear",
+            "paper-swimmer-linear",
+            "humanoid-nets",
+        ),
         claims=(
             Claim(
                 "Exponential variance-adaptive alpha beats the DSAC-T baseline",
@@ -1146,6 +1201,30 @@ PAGES: dict[str, Page] = {
                 "dsac",
                 "tqc",
                 "rl-zoo3: TQC 7 239 at 2e6 steps",
+            ),
+            Claim(
+                "Linear variance-adaptive alpha beats the DSAC-T baseline",
+                "paper-humanoid-linear",
+                "lin-adaptive",
+                "dsac-t",
+                "paper, Fig. 2: the adaptive variants above the baseline",
+                "paper-humanoid",
+            ),
+            Claim(
+                "Linear variance-adaptive alpha beats the DSAC-T baseline",
+                "paper-swimmer-linear",
+                "lin-adaptive",
+                "dsac-t",
+                "paper, Fig. 3",
+                "paper-swimmer",
+            ),
+            Claim(
+                "SAC's 2 x 256 ReLU nets learn Humanoid at least as well as the default 3 x 256 GELU",
+                "humanoid-nets",
+                "dsac-relu-2x256",
+                "dsac",
+                "",
+                "humanoid",
             ),
             Claim(
                 "The tuned settings learn at least as well as the preset on unseen seeds",
