@@ -153,6 +153,24 @@ LINEAR_ROWS: dict[str, Row] = {
 }
 #: The paper protocols' evaluation and checkpoint cadence (env steps; with 6 envs each lands within 6 steps of these)
 PAPER_CADENCE: dict[str, Any] = dict(eval_freq=25_000, eval_episodes=10, final_window=3, seeds=tuple(range(4)))
+#: The paper tasks' env, budget and cadence: shared by the Table 2 rows' protocols and the linear rule's
+PAPER_HUMANOID: dict[str, Any] = dict(
+    env="Humanoid-v4", n_timesteps=500_000, budgets=(100_000, 250_000, 500_000), cost_target=1000, **PAPER_CADENCE
+)
+PAPER_SWIMMER: dict[str, Any] = dict(
+    env="Swimmer-v4", n_timesteps=1_000_000, budgets=(250_000, 500_000, 1_000_000), cost_target=50, **PAPER_CADENCE
+)
+#: Humanoid-v4 at one update per env step: shared by the used-by line's protocol and its nets' row
+HUMANOID: dict[str, Any] = dict(
+    env="Humanoid-v4",
+    n_timesteps=250_000,
+    seeds=tuple(range(3)),
+    eval_freq=25_000,
+    eval_episodes=10,
+    budgets=(100_000, 175_000, 250_000),
+    final_window=3,
+    cost_target=2000,
+)
 
 #: Issue 26, item 4: an Optuna study through rl-zoo3 (`-optimize`, the `dsac` sampler, TPE, the median pruner), two
 #: workers sharing one journal storage; its result is kept in :data:`STUDY_FILE`, whose best trial the
@@ -297,42 +315,20 @@ PROTOCOLS: dict[str, Protocol] = {
     ),
     # Issue 26, item 1. Cost, from the first runs' traces: 54 ms of CPU per rollout step of 6 envs, evaluations
     # included (the issue measured 78 on a slow day), 83 334 steps: ~1.3 CPU hours a run, ~10 for the protocol (8 runs)
-    "paper-humanoid": Protocol(
-        env="Humanoid-v4",
-        n_timesteps=500_000,
-        budgets=(100_000, 250_000, 500_000),
-        rows=PAPER_ROWS,
-        cost_target=1000,
-        **PAPER_CADENCE,
-    ),
+    "paper-humanoid": Protocol(**PAPER_HUMANOID, rows=PAPER_ROWS),
     # Issue 26, item 2. Cost: 47 ms per rollout step of 6 envs, 166 667 steps: ~2.2 CPU hours a run, ~17.4 in all
-    "paper-swimmer": Protocol(
-        env="Swimmer-v4",
-        n_timesteps=1_000_000,
-        budgets=(250_000, 500_000, 1_000_000),
-        rows=PAPER_ROWS,
-        cost_target=50,
-        **PAPER_CADENCE,
-    ),
+    "paper-swimmer": Protocol(**PAPER_SWIMMER, rows=PAPER_ROWS),
     # Issue 26, item 5: the linear adaptive rule next to paper-humanoid's and paper-swimmer's rows (~1.3 and ~2 CPU
     # hours a run), and SAC's 2 x 256 ReLU nets next to humanoid's class defaults (they decide DSAC's default nets)
     "paper-humanoid-linear": Protocol(
-        env="Humanoid-v4",
-        n_timesteps=500_000,
-        budgets=(100_000, 250_000, 500_000),
+        **PAPER_HUMANOID,
         rows=LINEAR_ROWS,
         compare_with=(("paper-humanoid", "dsac-t"), ("paper-humanoid", "exp-adaptive")),
-        cost_target=1000,
-        **PAPER_CADENCE,
     ),
     "paper-swimmer-linear": Protocol(
-        env="Swimmer-v4",
-        n_timesteps=1_000_000,
-        budgets=(250_000, 500_000, 1_000_000),
+        **PAPER_SWIMMER,
         rows=LINEAR_ROWS,
         compare_with=(("paper-swimmer", "dsac-t"), ("paper-swimmer", "exp-adaptive")),
-        cost_target=50,
-        **PAPER_CADENCE,
     ),
     # Issue 26, item 4: the study's best settings against the preset, on seeds 10-19 (the study's workers run
     # on seeds 0 and 1). Cost: ~20 runs of 2-3 CPU minutes
@@ -344,14 +340,7 @@ PROTOCOLS: dict[str, Protocol] = {
     # Issue 26, item 3: the used-by line at one update per env step. Cost at 63 (DSAC), 48 (SAC) and 66 (TQC) ms per
     # step: ~4.4, 3.3 and 4.6 CPU hours a run, ~37 for the protocol (9 runs)
     "humanoid": Protocol(
-        env="Humanoid-v4",
-        n_timesteps=250_000,
-        seeds=tuple(range(3)),
-        eval_freq=25_000,
-        eval_episodes=10,
-        budgets=(100_000, 175_000, 250_000),
-        final_window=3,
-        cost_target=2000,
+        **HUMANOID,
         rows={
             "dsac": Row(
                 "dsac",
@@ -363,14 +352,7 @@ PROTOCOLS: dict[str, Protocol] = {
         },
     ),
     "humanoid-nets": Protocol(
-        env="Humanoid-v4",
-        n_timesteps=250_000,
-        seeds=tuple(range(3)),
-        eval_freq=25_000,
-        eval_episodes=10,
-        budgets=(100_000, 175_000, 250_000),
-        final_window=3,
-        cost_target=2000,
+        **HUMANOID,
         compare_with=(("humanoid", "dsac"), ("humanoid", "sac"), ("humanoid", "tqc")),
         rows={
             "dsac-relu-2x256": Row(
