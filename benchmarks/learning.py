@@ -178,6 +178,8 @@ HUMANOID: dict[str, Any] = dict(
 TUNING: dict[str, Any] = dict(
     env="Pendulum-v1", n_trials=30, n_timesteps=5000, n_evaluations=5, eval_episodes=5, n_startup_trials=10, seed=0
 )
+#: The study's name in its storage
+STUDY_NAME = f"dsac-{TUNING['env']}"
 #: The study's trials and its best trial's settings as DSAC hyperparameters (written by ``tune``)
 STUDY_FILE = ROOT / "docs" / "results" / "tuning_pendulum.json"
 
@@ -477,11 +479,12 @@ def folder_record(folder: Path, protocol: str, row: str, seed: int, commit: str)
         protocol=protocol, env=PROTOCOLS[protocol].env, row=row, seed=seed, commit=commit,
         timesteps=data["timesteps"].tolist(), results=data["results"].tolist(), ep_lengths=data["ep_lengths"].tolist(),
     )  # fmt: skip
-    episodes = monitor_episodes(run, PROTOCOLS[protocol].n_timesteps, PROTOCOLS[protocol].checkpoint_freq)
     if (run / "trace.json").is_file():
         trace = json.loads((run / "trace.json").read_text())
         episodes = trace["train_episodes"]
         record["trace"] = trace["records"]
+    else:
+        episodes = monitor_episodes(run, PROTOCOLS[protocol].n_timesteps, PROTOCOLS[protocol].checkpoint_freq)
     if episodes is not None:
         record["train_episodes"] = episodes
     return record
@@ -502,16 +505,14 @@ def add_training_episodes(folder: Path, protocol: str, row: str, seed: int) -> b
     """
     path = archive_file(protocol, row, seed)
     record = json.loads(path.read_text())
-    run = run_folder(folder, protocol, row, seed)
     if "train_episodes" in record or not has_final_model(folder, protocol, row, seed):
         return False
-    data = np.load(run / "evaluations.npz")
-    if data["timesteps"].tolist() != record["timesteps"] or not np.allclose(data["results"], record["results"]):
+    fresh = folder_record(folder, protocol, row, seed, record["commit"])
+    if fresh["timesteps"] != record["timesteps"] or not np.allclose(fresh["results"], record["results"]):
         return False
-    episodes = monitor_episodes(run, PROTOCOLS[protocol].n_timesteps, PROTOCOLS[protocol].checkpoint_freq)
-    if episodes is None:
+    if "train_episodes" not in fresh:
         return False
-    record["train_episodes"] = episodes
+    record["train_episodes"] = fresh["train_episodes"]
     path.write_text(json.dumps(record) + "\n")
     return True
 
@@ -685,9 +686,14 @@ def iqm_with_ci(scores: np.ndarray, reps: int = 5000, seed: int = 0) -> tuple[fl
     return float(metrics.aggregate_iqm(runs)), float(low), float(high)
 
 
+def ci_cell(interval: tuple[float, float, float] | None) -> str:
+    """A report's cell of an :func:`iqm_with_ci` result: ``IQM [low, high]``, ``-`` for None."""
+    return "{:.0f} [{:.0f}, {:.0f}]".format(*interval) if interval else "-"
+
+
 def iqm_cell(scores: np.ndarray) -> str:
     """A report's cell: ``IQM [low, high]`` of :func:`iqm_with_ci`, ``-`` without scores."""
-    return "{:.0f} [{:.0f}, {:.0f}]".format(*iqm_with_ci(scores)) if len(scores) else "-"
+    return ci_cell(iqm_with_ci(scores) if len(scores) else None)
 
 
 def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
@@ -914,14 +920,13 @@ def cost_table(folder: Path, protocol: str) -> str:
 ADAPT_CHECK_FROM = 60_000
 
 
-def controller_defaults() -> tuple[float, float]:
-    """``alpha_min`` and ``alpha_max`` of the alpha controllers' signature (the Table 2 preset leaves both)."""
+def controller_defaults() -> dict[str, Any]:
+    """The alpha controllers' default arguments (the Table 2 preset leaves the clamps and the band at these)."""
     import inspect
 
     from sb3_dsac.callbacks import AlphaController
 
-    parameters = inspect.signature(AlphaController.__init__).parameters
-    return parameters["alpha_min"].default, parameters["alpha_max"].default
+    return {name: p.default for name, p in inspect.signature(AlphaController.__init__).parameters.items()}
 
 
 def trace_table(folder: Path, protocol: str) -> str:
@@ -930,7 +935,8 @@ def trace_table(folder: Path, protocol: str) -> str:
     band, the epochs after :data:`ADAPT_CHECK_FROM` steps with alpha at a clamp, and the last step alpha moved.
     """
     spec = PROTOCOLS[protocol]
-    alpha_min, alpha_max = controller_defaults()
+    defaults = controller_defaults()
+    alpha_min, alpha_max = defaults["alpha_min"], defaults["alpha_max"]
     lines = [
         "| row | seed | alpha at " + " / ".join(f"{b:,}" for b in spec.budgets) + " | epochs | V in the band: all epochs"
         f" / after {ADAPT_CHECK_FROM:,} | epochs after {ADAPT_CHECK_FROM:,} with alpha at a clamp | alpha last moved at |",
@@ -999,7 +1005,9 @@ def plot_traces(folder: Path, protocol: str, path: Path) -> bool:
     axes[0, 0].set_title(f"{PROTOCOLS[protocol].env}: alpha (and V) of every seed over the run")
     if with_v:
         axes[1, 0].set_yscale("log")
-        axes[1, 0].axhspan(0.05, 0.5, color="grey", alpha=0.15, label="band [0.05, 0.5]")
+        defaults = controller_defaults()
+        v_low, v_high = defaults["v_low"], defaults["v_high"]
+        axes[1, 0].axhspan(v_low, v_high, color="grey", alpha=0.15, label=f"band [{v_low:g}, {v_high:g}]")
         axes[1, 0].set_ylabel("V (critic-loss variance, relative)")
         axes[1, 0].legend(fontsize=8, frameon=False)
     axes[-1, 0].set_xlabel("env steps")
@@ -1046,7 +1054,7 @@ def verdict(folder: Path, claim: Claim) -> tuple[str, str, str, str]:
     b_protocol = claim.b_protocol or claim.protocol
     a, b = final_scores(folder, claim.protocol, claim.a), final_scores(folder, b_protocol, claim.b)
     a_ci, b_ci = (iqm_with_ci(x) if len(x) else None for x in (a, b))
-    cells = tuple("{:.0f} [{:.0f}, {:.0f}]".format(*ci) if ci else "-" for ci in (a_ci, b_ci))
+    cells = ci_cell(a_ci), ci_cell(b_ci)
     beats = f"{probability_of_improvement(a, b):.2f}" if len(a) and len(b) else "-"
     if a_ci is None or b_ci is None or len(a) < len(spec.seeds) or len(b) < len(PROTOCOLS[b_protocol].seeds):
         done = f"{len(a)} of {len(spec.seeds)} and {len(b)} of {len(PROTOCOLS[b_protocol].seeds)} seeds"
@@ -1252,20 +1260,25 @@ def page_text(name: str, output: Path) -> str:
     return "\n".join(lines) + "\n" + "\n".join(sections)
 
 
+def study_folder(folder: Path) -> Path:
+    """Where :data:`TUNING`'s study keeps its journal storage, its workers' logs and their rl-zoo3 runs."""
+    return folder / "tuning-pendulum" / "study"
+
+
 def study_command(folder: Path, worker: int) -> list[str]:
     """
     One worker of :data:`TUNING`'s study: ``python -m sb3_dsac.train`` (rl-zoo3's train with ``--algo dsac``). Each
     worker has its own ``--seed`` (TUNING's seed plus its number): rl-zoo3 seeds the TPE sampler with it, and two
     workers of one seed sample the same trials.
     """
-    spec, study = TUNING, folder / "tuning-pendulum" / "study"
+    spec, study = TUNING, study_folder(folder)
     return [
         sys.executable, "-m", "sb3_dsac.train", "--algo", "dsac", "--env", spec["env"], "-optimize",
         "--n-trials", str(spec["n_trials"]), "--max-total-trials", str(spec["n_trials"]), "--n-jobs", "1",
         "--sampler", "tpe", "--pruner", "median", "--n-startup-trials", str(spec["n_startup_trials"]),
         "-n", str(spec["n_timesteps"]), "--n-evaluations", str(spec["n_evaluations"]),
         "--eval-episodes", str(spec["eval_episodes"]), "--seed", str(spec["seed"] + worker), "--num-threads", "1",
-        "--storage", str(study / "study.log"), "--study-name", f"dsac-{spec['env']}", "-f", str(study / "runs"),
+        "--storage", str(study / "study.log"), "--study-name", STUDY_NAME, "-f", str(study / "runs"),
         "--no-optim-plots",
     ]  # fmt: skip
 
@@ -1282,15 +1295,14 @@ def tune(folder: Path, workers: int) -> Path:
     from sb3_dsac.zoo import convert_dsac_params
 
     commands = [study_command(folder, worker) for worker in range(workers)]
-    storage_path = Path(commands[0][commands[0].index("--storage") + 1])
-    name = commands[0][commands[0].index("--study-name") + 1]
+    storage_path = study_folder(folder) / "study.log"
     storage_path.parent.mkdir(parents=True, exist_ok=True)
 
     def storage() -> optuna.storages.JournalStorage:
         return optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(storage_path)))
 
     if storage_path.is_file():
-        study = optuna.load_study(study_name=name, storage=storage())
+        study = optuna.load_study(study_name=STUDY_NAME, storage=storage())
         for trial in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
             study._storage.set_trial_state_values(trial._trial_id, optuna.trial.TrialState.FAIL)
             print(f"trial {trial.number} was left running by a killed worker: failed, another runs in its place")
@@ -1303,7 +1315,7 @@ def tune(folder: Path, workers: int) -> Path:
     codes = [process.wait() for process in processes]
     if any(codes):
         raise SystemExit(f"a study worker failed ({codes}); see {storage_path.parent}/worker*.log")
-    study = optuna.load_study(study_name=name, storage=storage())
+    study = optuna.load_study(study_name=STUDY_NAME, storage=storage())
     best = study.best_trial
     record = dict(
         study=study.study_name, commands=[" ".join(command[1:]) for command in commands], **TUNING,
