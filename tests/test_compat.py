@@ -16,10 +16,18 @@ EXPECTED = json.loads((DATA / "dsac-0.1.0-expected.json").read_text())
 OBS = np.array([[0.3, -0.2, 0.5], [-1.0, 0.0, 0.1]], dtype=np.float32)
 
 
+# Files of the main branch at e636a5d, before the dual update's switch became a plain attribute
+# and the controllers' state a dataclass: the flag was the tensor ``temperature.frozen_flag``
+MAIN = "e636a5d"
+EXPECTED_MAIN = json.loads((DATA / f"dsac-{MAIN}-expected.json").read_text())
+
+
 @pytest.mark.parametrize("kind", ["gaussian", "quantile"])
-def test_a_model_saved_by_version_0_1_0_loads_with_its_state(kind):
-    expected = EXPECTED[kind]
-    model = DSAC.load(DATA / f"dsac-0.1.0-{kind}.zip")
+@pytest.mark.parametrize("version", ["0.1.0", MAIN])
+def test_a_saved_model_loads_with_its_state(version, kind):
+    """Files of version 0.1.0 and of main at e636a5d: predictions, alpha, its switch, the std bar, the update count."""
+    expected = (EXPECTED if version == "0.1.0" else EXPECTED_MAIN)[kind]
+    model = DSAC.load(DATA / f"dsac-{version}-{kind}.zip")
     actions, _ = model.predict(OBS, deterministic=True)
     np.testing.assert_allclose(actions, expected["actions"], rtol=1e-6)
     assert model.ent_coef_value == pytest.approx(expected["ent_coef"], rel=1e-6)
@@ -44,25 +52,6 @@ def test_a_controller_resumes_from_a_version_0_1_0_file(tmp_path):
     with th.no_grad():
         obs, act = th.as_tensor(OBS), th.zeros(2, 1)
         assert th.equal(loaded.critic(obs, act), model.critic(obs, act))
-
-
-# Files of the main branch at e636a5d, before the dual update's switch became a plain attribute
-# and the controllers' state a dataclass: the flag was the tensor ``temperature.frozen_flag``
-MAIN = "e636a5d"
-EXPECTED_MAIN = json.loads((DATA / f"dsac-{MAIN}-expected.json").read_text())
-
-
-@pytest.mark.parametrize("kind", ["gaussian", "quantile"])
-def test_a_model_saved_by_main_at_e636a5d_loads_with_its_state(kind):
-    expected = EXPECTED_MAIN[kind]
-    model = DSAC.load(DATA / f"dsac-{MAIN}-{kind}.zip")
-    actions, _ = model.predict(OBS, deterministic=True)
-    np.testing.assert_allclose(actions, expected["actions"], rtol=1e-6)
-    assert model.ent_coef_value == pytest.approx(expected["ent_coef"], rel=1e-6)
-    assert model.temperature.frozen is expected["frozen"] and model.learns_ent_coef is not expected["frozen"]
-    assert model.return_std_bar.tolist() == pytest.approx(expected["std_bar"])
-    assert model._n_updates == expected["n_updates"]
-    assert model.ent_coef_optimizer.param_groups[0]["params"][0] is model.log_ent_coef
 
 
 def test_a_controller_resumes_from_a_file_of_main_at_e636a5d(tmp_path):
