@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import optuna
 import pytest
+import torch as th
 from stable_baselines3.common.save_util import load_from_zip_file
 
 from sb3_dsac.zoo import convert_dsac_params
@@ -149,17 +150,18 @@ def test_three_workers_on_postgresql_finish_a_killed_workers_run_from_its_checkp
     assert [t.user_attrs["point"] for t in stale] == [f"Pendulum-v1|{variant}|{seed}"]
     assert resumed_at is not None and resumed_at - killed_at < 120
 
-    # The resumed run trained as the same run uninterrupted: the same evaluations up to its checkpoint, and the
-    # same steps and updates after it
+    # The resumed run trained exactly as the same run uninterrupted: every evaluation (before the checkpoint and
+    # after it), the same steps and updates, the same final networks
     alone = tmp_path / "alone"
     point = ["--variants", variant, "--seeds", str(seed), "-f", str(alone), "--workers", "1"]
     assert call([*GRID, *point]).returncode == 0
     resumed, uninterrupted = (np.load(run_folder(f, variant, seed) / "evaluations.npz") for f in (tmp_path / "grid", alone))
-    before = uninterrupted["timesteps"] <= resumed_step
-    assert np.array_equal(resumed["results"][before], uninterrupted["results"][before])
+    for name in ("timesteps", "results", "ep_lengths"):
+        assert np.array_equal(resumed[name], uninterrupted[name]), name
+    saved = [load_from_zip_file(run_folder(f, variant, seed) / "Pendulum-v1.zip") for f in (tmp_path / "grid", alone)]
     for name in ("num_timesteps", "_n_updates"):
-        data = [load_from_zip_file(run_folder(f, variant, seed) / "Pendulum-v1.zip")[0] for f in (tmp_path / "grid", alone)]
-        assert data[0][name] == data[1][name], name
+        assert saved[0][0][name] == saved[1][0][name], name
+    assert all(th.equal(saved[0][1]["policy"][key], value) for key, value in saved[1][1]["policy"].items())
     figures = dict(queued=4, killed=1, resumed=1, finished=len(complete), duplicates=len(complete) - len(set(complete)),
                    resumed_from_step=resumed_step, seconds_from_kill_to_requeue=round(requeued_at - killed_at, 1),
                    seconds_from_kill_to_resume=round(resumed_at - killed_at, 1))  # fmt: skip

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import optuna
+import torch as th
 from stable_baselines3.common.save_util import load_from_zip_file
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -51,6 +52,8 @@ def test_grid_runs_each_point_once_skips_finished_ones_and_resumes_an_interrupte
 
     # Interrupted after its checkpoint at 300 steps: the final model is gone, the rerun resumes
     run = run_folder(tmp_path, "exp-adaptive", 0)
+    uninterrupted = dict(np.load(run / "evaluations.npz"))
+    final_params = load_from_zip_file(run / "Pendulum-v1.zip")[1]
     (run / "Pendulum-v1.zip").unlink()
     output = finish(grid(tmp_path, "--workers", "2"))
     assert "1 runs queued" in output
@@ -60,7 +63,12 @@ def test_grid_runs_each_point_once_skips_finished_ones_and_resumes_an_interrupte
     assert data["num_timesteps"] == 400
 
     assert data["_n_updates"] == 350  # as without the interruption: 250 before the checkpoint, 100 after
-    assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [100, 200, 300, 400]
+    # ... and exactly as without it: the same evaluation after the checkpoint, the same final networks
+    resumed = np.load(run / "evaluations.npz")
+    for name in ("timesteps", "results", "ep_lengths"):
+        assert np.array_equal(resumed[name], uninterrupted[name]), name
+    params = load_from_zip_file(run / "Pendulum-v1.zip")[1]
+    assert all(th.equal(params["policy"][key], value) for key, value in final_params["policy"].items())
 
     # Figures and the score table from these run folders
     from zoo_scripts import plot_grid

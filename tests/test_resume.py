@@ -86,3 +86,34 @@ def test_resume_in_a_new_process_continues_exactly(tmp_path, critic_type):
     assert after["signal"][:200] == pytest.approx(before["signal"][100:])
     if critic_type == "gaussian":
         assert after["std_bar"] != before["std_bar"]  # sigma_bar kept moving from its saved value
+
+
+def test_a_mujoco_vec_env_put_back_from_its_saved_state_steps_on_as_the_one_that_went_on(tmp_path):
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from zoo_scripts.run_state import set_vec_env_state, vec_env_state
+
+    def steps(venv, actions):
+        out = [venv.step(action) for action in actions]  # (obs, rewards, dones, infos) per step
+        return [np.stack([step[i] for step in out]) for i in range(3)]
+
+    original = make_vec_env("Hopper-v4", n_envs=2, seed=0, monitor_dir=str(tmp_path / "a"))
+    original.reset()
+    rng = np.random.default_rng(0)
+    steps(original, rng.uniform(-1, 1, (300, 2, 3)))  # past the first falls: mid-episode, after auto-resets
+    saved = vec_env_state(original)
+    actions = rng.uniform(-1, 1, (300, 2, 3))
+    went_on = steps(original, actions)
+
+    rebuilt = make_vec_env("Hopper-v4", n_envs=2, seed=5, monitor_dir=str(tmp_path / "b"))  # another seed: fresh state
+    rebuilt.reset()
+    set_vec_env_state(rebuilt, saved)
+    put_back = steps(rebuilt, actions)
+    assert went_on[2].any()  # episodes ended (and the envs reset from their generators) after the save
+    for a, b in zip(went_on, put_back, strict=True):
+        assert np.array_equal(a, b)
+    assert rebuilt.envs[0].get_episode_rewards() == original.envs[0].get_episode_rewards()
+
+    bare = make_vec_env("Hopper-v4", n_envs=1, seed=0)
+    with pytest.raises(ValueError, match="the saved VecEnv has 3 layers and envs, this one 2"):
+        set_vec_env_state(bare, saved)

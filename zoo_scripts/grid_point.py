@@ -5,10 +5,12 @@ Train one grid point of ``grid.py`` to its budget, resuming exactly from its las
 
 The run is built by rl-zoo3's ``ExperimentManager`` from ``hyperparams/<algo>.yml`` plus the
 variant's arguments, in the fixed folder ``<folder>/<env>/<variant>/seed<seed>/<algo>/<env>_1``.
-Every ``--checkpoint-freq`` env steps the model (with its controller state), the replay buffer
-and the evaluations so far are saved in ``checkpoint/``; a rerun loads them and continues with
-``reset_num_timesteps=False``, appending to the same monitor CSV, ``evaluations.npz`` and
-tensorboard run.
+Every ``--checkpoint-freq`` env steps the model (with its controller state), the replay buffer,
+the random generators and the training and evaluation envs (``zoo_scripts.run_state``) are saved in
+``checkpoint/``; a rerun loads them and continues with ``reset_num_timesteps=False``, appending to
+the same monitor CSV, ``evaluations.npz`` and tensorboard run, and trains and evaluates exactly as
+the run that did not stop. (A checkpoint without ``run_state.pkl``, written before it existed,
+resumes with fresh envs and generators: the same updates, other episodes.)
 
 Every ``--trace-freq`` env steps the run also appends to its trace (``trace.json``, saved with each
 checkpoint and at the end): the env step, the CPU seconds the run has taken to get there (the
@@ -28,6 +30,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 
 from zoo_scripts.grid import VARIANTS, run_dir
+from zoo_scripts.run_state import RUN_STATE, restore_run_state, save_run_state
 
 
 class RunTrace(BaseCallback):
@@ -92,14 +95,15 @@ class RunTrace(BaseCallback):
 
 class ExactCheckpoint(BaseCallback):
     """
-    Saves model and replay buffer every ``save_freq`` env steps, atomically, at the start of a
-    rollout: after the previous ``train()``, so a resumed run repeats no update and skips none.
-    The run's trace goes with them.
+    Saves model, replay buffer and the run's state (its random generators, its training envs and
+    ``evaluation``'s env) every ``save_freq`` env steps, atomically, at the start of a rollout: after
+    the previous ``train()``, so a resumed run repeats no update and skips none. The run's trace goes
+    with them.
     """
 
-    def __init__(self, folder: Path, save_freq: int, trace: RunTrace):
+    def __init__(self, folder: Path, save_freq: int, trace: RunTrace, evaluation: EvalCallback):
         super().__init__()
-        self.folder, self.save_freq, self.last, self.trace = folder, save_freq, 0, trace
+        self.folder, self.save_freq, self.last, self.trace, self.evaluation = folder, save_freq, 0, trace, evaluation
 
     def _on_step(self) -> bool:
         return True
@@ -114,7 +118,9 @@ class ExactCheckpoint(BaseCallback):
         self.model.save(self.folder / "model_tmp.zip")
         self.model.save_replay_buffer(self.folder / "buffer_tmp.pkl")
         self.trace.save(self.folder / "trace.json")
+        save_run_state(self.folder / "state_tmp.pkl", self.model, self.evaluation.eval_env)
         os.replace(self.folder / "buffer_tmp.pkl", self.folder / "replay_buffer.pkl")
+        os.replace(self.folder / "state_tmp.pkl", self.folder / RUN_STATE)
         os.replace(self.folder / "model_tmp.zip", self.folder / "model.zip")  # last: marks a complete checkpoint
 
 
@@ -174,10 +180,14 @@ def main() -> None:
     manager.save_path, manager.params_path = str(save_path), str(save_path / args.env)
     model, _ = manager.setup_experiment()
     evaluation = next(cb for cb in manager.callbacks if isinstance(cb, EvalCallback))
+    exact = resuming and (checkpoint / RUN_STATE).is_file()
     if resuming:
         env = model.get_env()
-        model = ALGOS[spec["algo"]].load(checkpoint / "model.zip", env=env, tensorboard_log=model.tensorboard_log)
+        model = ALGOS[spec["algo"]].load(
+            checkpoint / "model.zip", env=env, tensorboard_log=model.tensorboard_log, force_reset=not exact
+        )  # an exact resume keeps the saved last observation: its envs are put back where they were
         model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
+        evaluation.n_calls = model.num_timesteps // model.n_envs  # it evaluates every eval_freq calls of step()
         if (save_path / "evaluations.npz").is_file():
             saved = np.load(save_path / "evaluations.npz")
             keep = saved["timesteps"] <= model.num_timesteps  # the steps after the checkpoint are redone
@@ -188,8 +198,10 @@ def main() -> None:
     remaining = args.n_timesteps - model.num_timesteps
     saved_trace = checkpoint / "trace.json"
     trace = RunTrace(args.trace_freq, json.loads(saved_trace.read_text()) if resuming and saved_trace.is_file() else None)
-    saver = ExactCheckpoint(checkpoint, args.checkpoint_freq, trace)
+    saver = ExactCheckpoint(checkpoint, args.checkpoint_freq, trace, evaluation)
     saver.last = model.num_timesteps
+    if exact:
+        restore_run_state(checkpoint / RUN_STATE, model, evaluation.eval_env)
     callbacks = [*manager.callbacks, trace, saver]
     model.learn(remaining, callback=callbacks, reset_num_timesteps=not resuming, tb_log_name=spec["algo"].upper())
     trace.save(save_path / "trace.json")

@@ -1,0 +1,141 @@
+"""
+What a run needs besides its model and replay buffer to continue exactly as if it had never stopped.
+
+A checkpoint of ``grid_point`` saves, next to ``model.zip`` and ``replay_buffer.pkl``, ``run_state.pkl``:
+
+- the global random generators (torch, NumPy, ``random``): the actor samples its actions from torch's and
+  SB3's replay buffer samples its batches from NumPy's; and the model's action space's, which draws the
+  actions before ``learning_starts``;
+- every env of the training and of the evaluation VecEnv, layer by layer from the VecEnv wrappers down to the
+  unwrapped env: the plain data of each layer (``TimeLimit``'s elapsed steps, ``Monitor``'s episode counters,
+  ``OrderEnforcing``'s reset flag, the env's own state and ``np_random``, a DummyVecEnv's buffers and its seeds
+  still to apply) and a MuJoCo env's whole ``MjData`` (positions, velocities, the solver's warm start and the
+  derived quantities its next reward reads, such as the bodies' centres of mass).
+
+Saved at the start of a rollout and restored just before ``learn()`` continues, the run takes the same actions,
+gets the same observations and rewards, samples the same batches and evaluates on the same episodes as the run
+that did not stop.
+"""
+
+import copy
+import pickle
+import random
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.running_mean_std import RunningMeanStd
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
+
+#: A checkpoint's file with this module's state, written before ``model.zip`` (which marks a complete checkpoint)
+RUN_STATE = "run_state.pkl"
+
+_SCALARS = (type(None), bool, int, float, str, np.ndarray, np.generic, np.random.Generator, RunningMeanStd)
+
+
+def _is_data(value: Any) -> bool:
+    """Whether ``value`` is state to carry over: scalars, arrays, generators and containers of them only."""
+    if isinstance(value, _SCALARS):
+        return True
+    if isinstance(value, (list, tuple, deque)):
+        return all(_is_data(item) for item in value)
+    if isinstance(value, dict):
+        return all(isinstance(key, (str, int)) and _is_data(item) for key, item in value.items())
+    return False
+
+
+def _layers(env: Any) -> list[Any]:
+    """A gymnasium env's wrappers, outermost first, down to the unwrapped env."""
+    layers = [env]
+    while hasattr(layers[-1], "env"):
+        layers.append(layers[-1].env)
+    return layers
+
+
+def _layer_state(layer: Any) -> dict[str, Any]:
+    state = {key: copy.deepcopy(value) for key, value in vars(layer).items() if _is_data(value)}
+    data = getattr(layer, "data", None)
+    if type(data).__name__ == "MjData":
+        state["data"] = copy.copy(data)
+    return state
+
+
+def _set_layer_state(layer: Any, state: dict[str, Any]) -> None:
+    for key, value in state.items():
+        if key == "data" and type(value).__name__ == "MjData":
+            import mujoco
+
+            mujoco.mj_copyData(layer.data, layer.model, value)
+        else:
+            setattr(layer, key, copy.deepcopy(value))
+
+
+def vec_env_state(venv: VecEnv) -> list[dict[str, Any]]:
+    """The state of a VecEnv: each VecEnv layer's, then each env's layers (see the module docstring)."""
+    states, layer = [], venv
+    while isinstance(layer, VecEnvWrapper):
+        states.append(dict(layer=type(layer).__name__, state=_layer_state(layer)))
+        layer = layer.venv
+    if not isinstance(layer, DummyVecEnv):
+        raise TypeError(f"an exact resume needs a DummyVecEnv (its envs in this process), got {type(layer).__name__}")
+    states.append(dict(layer=type(layer).__name__, state=_layer_state(layer)))
+    for env in layer.envs:
+        states.append(dict(layer=[type(e).__name__ for e in _layers(env)], state=[_layer_state(e) for e in _layers(env)]))
+    return states
+
+
+def set_vec_env_state(venv: VecEnv, states: list[dict[str, Any]]) -> None:
+    """Put back what :func:`vec_env_state` saved into a VecEnv built the same way."""
+    layers: list[Any] = []
+    layer = venv
+    while isinstance(layer, VecEnvWrapper):
+        layers.append(layer)
+        layer = layer.venv
+    layers.append(layer)
+    envs = list(getattr(layer, "envs", []))
+    if len(states) != len(layers) + len(envs):
+        raise ValueError(f"the saved VecEnv has {len(states)} layers and envs, this one {len(layers) + len(envs)}")
+    for layer, saved in zip(layers, states, strict=False):  # the envs' states follow
+        if saved["layer"] != type(layer).__name__:
+            raise ValueError(f"the saved VecEnv layer is a {saved['layer']}, this one a {type(layer).__name__}")
+        _set_layer_state(layer, saved["state"])
+    for env, saved in zip(envs, states[len(layers) :], strict=True):
+        names = [type(e).__name__ for e in _layers(env)]
+        if saved["layer"] != names:
+            raise ValueError(f"the saved env is wrapped as {saved['layer']}, this one as {names}")
+        for e, state in zip(_layers(env), saved["state"], strict=True):
+            _set_layer_state(e, state)
+
+
+def save_run_state(path: Path, model: BaseAlgorithm, eval_env: VecEnv | None) -> None:
+    """Write the random generators' state and the envs' of ``model`` and of ``eval_env`` to ``path``."""
+    state = dict(
+        num_timesteps=model.num_timesteps,
+        torch=th.get_rng_state(),
+        numpy=np.random.get_state(),
+        random=random.getstate(),
+        action_space=model.action_space,  # its generator draws the actions before learning_starts
+        train_env=vec_env_state(model.get_env()),
+        eval_env=None if eval_env is None else vec_env_state(eval_env),
+    )
+    path.write_bytes(pickle.dumps(state))
+
+
+def restore_run_state(path: Path, model: BaseAlgorithm, eval_env: VecEnv | None) -> None:
+    """
+    Put back what :func:`save_run_state` wrote into ``model`` (loaded from the same checkpoint, which
+    reseeded every generator) and ``eval_env``: call it last before ``learn()``.
+    """
+    state = pickle.loads(path.read_bytes())
+    if state["num_timesteps"] != model.num_timesteps:
+        raise ValueError(f"{path} holds the run at step {state['num_timesteps']}, its model is at {model.num_timesteps}")
+    set_vec_env_state(model.get_env(), state["train_env"])
+    if eval_env is not None and state["eval_env"] is not None:
+        set_vec_env_state(eval_env, state["eval_env"])
+    model.action_space = state["action_space"]
+    th.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["random"])
