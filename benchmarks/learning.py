@@ -838,7 +838,10 @@ def median_table(folder: Path, protocol: str) -> str:
 
 
 def plot_curves(folder: Path, protocol: str, path: Path) -> None:
-    """IQM of the evaluation return over seeds at every evaluation, with its 95 % CI band."""
+    """
+    IQM of the evaluation return over seeds at every evaluation, with its 95 % CI band; a row of one finished seed
+    so far is drawn as that seed's curve (its band is the curve itself).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -852,14 +855,14 @@ def plot_curves(folder: Path, protocol: str, path: Path) -> None:
         xs, iqms, lows, highs = [], [], [], []
         for budget in budgets:
             scores = scores_at(folder, source, row, budget)
-            if len(scores) >= 2:
+            if len(scores):
                 iqm, low, high = iqm_with_ci(scores, reps=1000)
                 xs.append(budget), iqms.append(iqm), lows.append(low), highs.append(high)
         if xs:
             n = len(scores_at(folder, source, row, xs[-1]))
             style = "--" if line.algo != "dsac" else "-"
             colour = colours[(2 * index) % 20 + (2 * index) // 20]
-            ax.plot(xs, iqms, style, color=colour, label=f"{row_label(protocol, source, row)}, {n} seeds")
+            ax.plot(xs, iqms, style, color=colour, label=f"{row_label(protocol, source, row)}, {n} seed{'s' * (n != 1)}")
             ax.fill_between(xs, lows, highs, alpha=0.12, color=colour)
     ax.set_xlabel("env steps")
     ax.set_ylabel("evaluation return (IQM over seeds)")
