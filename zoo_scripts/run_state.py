@@ -73,29 +73,30 @@ def _set_layer_state(layer: Any, state: dict[str, Any]) -> None:
             setattr(layer, key, copy.deepcopy(value))
 
 
+def _vec_layers(venv: VecEnv) -> list[Any]:
+    """A VecEnv's wrappers, outermost first, down to the DummyVecEnv that holds the envs."""
+    layers = [venv]
+    while isinstance(layers[-1], VecEnvWrapper):
+        layers.append(layers[-1].venv)
+    if not isinstance(layers[-1], DummyVecEnv):
+        raise TypeError(f"an exact resume needs a DummyVecEnv (its envs in this process), got {type(layers[-1]).__name__}")
+    return layers
+
+
 def vec_env_state(venv: VecEnv) -> list[dict[str, Any]]:
     """The state of a VecEnv: each VecEnv layer's, then each env's layers (see the module docstring)."""
-    states, layer = [], venv
-    while isinstance(layer, VecEnvWrapper):
-        states.append(dict(layer=type(layer).__name__, state=_layer_state(layer)))
-        layer = layer.venv
-    if not isinstance(layer, DummyVecEnv):
-        raise TypeError(f"an exact resume needs a DummyVecEnv (its envs in this process), got {type(layer).__name__}")
-    states.append(dict(layer=type(layer).__name__, state=_layer_state(layer)))
-    for env in layer.envs:
-        states.append(dict(layer=[type(e).__name__ for e in _layers(env)], state=[_layer_state(e) for e in _layers(env)]))
+    layers = _vec_layers(venv)
+    states = [dict(layer=type(layer).__name__, state=_layer_state(layer)) for layer in layers]
+    for env in layers[-1].envs:
+        wrappers = _layers(env)
+        states.append(dict(layer=[type(e).__name__ for e in wrappers], state=[_layer_state(e) for e in wrappers]))
     return states
 
 
 def set_vec_env_state(venv: VecEnv, states: list[dict[str, Any]]) -> None:
     """Put back what :func:`vec_env_state` saved into a VecEnv built the same way."""
-    layers: list[Any] = []
-    layer = venv
-    while isinstance(layer, VecEnvWrapper):
-        layers.append(layer)
-        layer = layer.venv
-    layers.append(layer)
-    envs = list(getattr(layer, "envs", []))
+    layers = _vec_layers(venv)
+    envs = layers[-1].envs
     if len(states) != len(layers) + len(envs):
         raise ValueError(f"the saved VecEnv has {len(states)} layers and envs, this one {len(layers) + len(envs)}")
     for layer, saved in zip(layers, states, strict=False):  # the envs' states follow
@@ -103,10 +104,11 @@ def set_vec_env_state(venv: VecEnv, states: list[dict[str, Any]]) -> None:
             raise ValueError(f"the saved VecEnv layer is a {saved['layer']}, this one a {type(layer).__name__}")
         _set_layer_state(layer, saved["state"])
     for env, saved in zip(envs, states[len(layers) :], strict=True):
-        names = [type(e).__name__ for e in _layers(env)]
+        wrappers = _layers(env)
+        names = [type(e).__name__ for e in wrappers]
         if saved["layer"] != names:
             raise ValueError(f"the saved env is wrapped as {saved['layer']}, this one as {names}")
-        for e, state in zip(_layers(env), saved["state"], strict=True):
+        for e, state in zip(wrappers, saved["state"], strict=True):
             _set_layer_state(e, state)
 
 
