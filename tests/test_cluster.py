@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 import optuna
 import pytest
-import torch as th
 from stable_baselines3.common.save_util import load_from_zip_file
 
 from sb3_dsac.zoo import convert_dsac_params
+from tests.grid_runs import assert_same_run, outcome, run_folder
 from zoo_scripts.runner import with_repository_on_path
 
 #: A grid of four short runs (checkpoints every 100 steps) whose workers beat every second and give a run up after 3
@@ -94,10 +94,6 @@ def start(command: list[str], output: Path, **kwargs) -> subprocess.Popen:
         )
 
 
-def run_folder(folder: Path, variant: str, seed: int) -> Path:
-    return folder / "Pendulum-v1" / variant / f"seed{seed}" / "dsac" / "Pendulum-v1_1"
-
-
 def test_three_workers_on_postgresql_finish_a_killed_workers_run_from_its_checkpoint(tmp_path, postgres):
     shared = ["-f", str(tmp_path / "grid"), "--storage", postgres, "--study-name", "killed"]
     queued = call([*GRID, *shared, "--workers", "0"])
@@ -118,13 +114,11 @@ def test_three_workers_on_postgresql_finish_a_killed_workers_run_from_its_checkp
     assert victim is not None, "no worker was part-way through a run"
     killed, variant, seed = victim
     os.killpg(killed.pid, signal.SIGKILL)
-    killed_at = time.monotonic()
+    killed_at, killed_clock = time.monotonic(), time.time()
+    deadline = killed_at + 300  # for the survivors to finish, however long the search for a victim took
     log = run_folder(tmp_path / "grid", variant, seed).parents[1] / "grid_point.log"
-    queue = optuna.load_study(storage=postgres, study_name="killed")
-    requeued_at = resumed_at = None
+    resumed_at = None
     while any(w.poll() is None for w in workers if w is not killed) and time.monotonic() < deadline:
-        if requeued_at is None and queue.get_trials(deepcopy=False, states=(optuna.trial.TrialState.FAIL,)):
-            requeued_at = time.monotonic()
         if resumed_at is None and "Resuming" in log.read_text():
             resumed_at = time.monotonic()
         time.sleep(0.2)
@@ -155,15 +149,10 @@ def test_three_workers_on_postgresql_finish_a_killed_workers_run_from_its_checkp
     alone = tmp_path / "alone"
     point = ["--variants", variant, "--seeds", str(seed), "-f", str(alone), "--workers", "1"]
     assert call([*GRID, *point]).returncode == 0
-    resumed, uninterrupted = (np.load(run_folder(f, variant, seed) / "evaluations.npz") for f in (tmp_path / "grid", alone))
-    for name in ("timesteps", "results", "ep_lengths"):
-        assert np.array_equal(resumed[name], uninterrupted[name]), name
-    saved = [load_from_zip_file(run_folder(f, variant, seed) / "Pendulum-v1.zip") for f in (tmp_path / "grid", alone)]
-    for name in ("num_timesteps", "_n_updates"):
-        assert saved[0][0][name] == saved[1][0][name], name
-    assert all(th.equal(saved[0][1]["policy"][key], value) for key, value in saved[1][1]["policy"].items())
+    assert_same_run(outcome(run_folder(tmp_path / "grid", variant, seed)), outcome(run_folder(alone, variant, seed)))
+    requeued = stale[0].datetime_complete.timestamp() - killed_clock  # when a survivor failed the trial, to queue it again
     figures = dict(queued=4, killed=1, resumed=1, finished=len(complete), duplicates=len(complete) - len(set(complete)),
-                   resumed_from_step=resumed_step, seconds_from_kill_to_requeue=round(requeued_at - killed_at, 1),
+                   resumed_from_step=resumed_step, seconds_from_kill_to_requeue=round(requeued, 1),
                    seconds_from_kill_to_resume=round(resumed_at - killed_at, 1))  # fmt: skip
     print("killed-worker figures:", json.dumps(figures))
 

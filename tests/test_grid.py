@@ -8,8 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import optuna
-import torch as th
+import pytest
 from stable_baselines3.common.save_util import load_from_zip_file
+
+from tests.grid_runs import assert_same_run, outcome, run_folder
+from zoo_scripts.runner import complete_checkpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 GRID = [sys.executable, "-m", "zoo_scripts.grid", "--variants", "dsac-t", "exp-adaptive", "--seeds", "0", "1",
@@ -31,10 +34,6 @@ def finish(process: subprocess.Popen) -> str:
     return output
 
 
-def run_folder(folder: Path, variant: str, seed: int) -> Path:
-    return folder / "Pendulum-v1" / variant / f"seed{seed}" / "dsac" / "Pendulum-v1_1"
-
-
 def test_grid_runs_each_point_once_skips_finished_ones_and_resumes_an_interrupted_one(tmp_path):
     output = finish(grid(tmp_path, "--workers", "2"))
     assert "4 runs queued" in output and "4 of 4 grid points finished" in output
@@ -50,25 +49,24 @@ def test_grid_runs_each_point_once_skips_finished_ones_and_resumes_an_interrupte
     # A second invocation has nothing to do
     assert "0 runs queued" in finish(grid(tmp_path, "--workers", "2"))
 
-    # Interrupted after its checkpoint at 300 steps: the final model is gone, the rerun resumes
+    # Interrupted after its checkpoint at 300 steps: the final model is gone, the rerun resumes. Killed, too,
+    # between the renames of a checkpoint's swap: the 300-step checkpoint waits in checkpoint_new, the one before
+    # in checkpoint_old (here a model that cannot load), and the rerun takes the new one
     run = run_folder(tmp_path, "exp-adaptive", 0)
-    uninterrupted = dict(np.load(run / "evaluations.npz"))
-    final_params = load_from_zip_file(run / "Pendulum-v1.zip")[1]
+    uninterrupted = outcome(run)
     (run / "Pendulum-v1.zip").unlink()
+    (run / "checkpoint").rename(run / "checkpoint_new")
+    (run / "checkpoint_old").mkdir()
+    (run / "checkpoint_old" / "model.zip").write_bytes(b"the checkpoint before")
+    assert complete_checkpoint(run / "checkpoint") == run / "checkpoint_new"
     output = finish(grid(tmp_path, "--workers", "2"))
     assert "1 runs queued" in output
+    assert not (run / "checkpoint_new").exists() and not (run / "checkpoint_old").exists()
     log = (run.parent.parent / "grid_point.log").read_text()
     assert "Resuming Pendulum-v1 exp-adaptive seed 0 at 300 steps" in log
-    data, _, _ = load_from_zip_file(run / "Pendulum-v1.zip")
-    assert data["num_timesteps"] == 400
-
-    assert data["_n_updates"] == 350  # as without the interruption: 250 before the checkpoint, 100 after
-    # ... and exactly as without it: the same evaluation after the checkpoint, the same final networks
-    resumed = np.load(run / "evaluations.npz")
-    for name in ("timesteps", "results", "ep_lengths"):
-        assert np.array_equal(resumed[name], uninterrupted[name]), name
-    params = load_from_zip_file(run / "Pendulum-v1.zip")[1]
-    assert all(th.equal(params["policy"][key], value) for key, value in final_params["policy"].items())
+    resumed = outcome(run)
+    assert resumed["steps"] == (400, 350)  # as without the interruption: 250 updates before the checkpoint, 100 after
+    assert_same_run(resumed, uninterrupted)  # ... and exactly as without it, evaluations and final networks
 
     # Figures and the score table from these run folders
     from zoo_scripts import plot_grid
@@ -157,3 +155,76 @@ def test_plot_controllers_variance_scale_replaces_only_the_adaptive_scale_and_ke
     assert plot_controllers.recorded("Pendulum-v1", "exp-decay", 2200, 0, str(tmp_path), "peak")[1]["kind"] == (
         "ExponentialDecayAlpha"
     )
+
+
+class Killed(Exception):
+    """Stands for a SIGKILL at one point of a checkpoint's save: nothing after it runs."""
+
+
+def test_a_run_killed_anywhere_in_a_checkpoints_save_keeps_one_complete_checkpoint(tmp_path, monkeypatch):
+    import pickle
+    import shutil
+
+    from stable_baselines3.common.callbacks import EvalCallback
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_dsac import DSAC
+    from zoo_scripts import grid_point
+
+    model = DSAC("MlpPolicy", "Pendulum-v1", learning_starts=50, batch_size=16, policy_kwargs=dict(net_arch=[16]), seed=0)
+    evaluation = EvalCallback(make_vec_env("Pendulum-v1", n_envs=1, seed=5), eval_freq=10**9)
+    folder = tmp_path / "checkpoint"
+    trace = grid_point.RunTrace(100)
+    saver = grid_point.ExactCheckpoint(folder, 100, trace, evaluation)
+    model.learn(150, callback=[evaluation, trace, saver])  # saves at 100
+
+    def steps(checkpoint: Path) -> tuple[int, int, int]:
+        """The env step of a checkpoint's model, run state and replay buffer."""
+        state = pickle.loads((checkpoint / "run_state.pkl").read_bytes())
+        buffer = pickle.loads((checkpoint / "replay_buffer.pkl").read_bytes())
+        return load_from_zip_file(checkpoint / "model.zip")[0]["num_timesteps"], state["num_timesteps"], buffer.pos
+
+    assert steps(folder) == (100, 100, 100)
+
+    def kill_at(module, name: str, call: int = 1):
+        original, calls = getattr(module, name), []
+
+        def killed(*args, **kwargs):
+            calls.append(args)
+            if len(calls) == call:
+                raise Killed(name)
+            return original(*args, **kwargs)
+
+        monkeypatch.setattr(module, name, killed)
+
+    # Killed while writing the new checkpoint: the previous one stays, the partial one goes
+    kill_at(grid_point, "save_run_state")
+    with pytest.raises(Killed):
+        saver.save()
+    monkeypatch.undo()
+    assert (tmp_path / "checkpoint_new" / "model.zip").is_file()
+    assert grid_point.complete_checkpoint(folder) == folder
+    grid_point.finish_interrupted_save(folder)
+    assert steps(folder) == (100, 100, 100) and not (tmp_path / "checkpoint_new").exists()
+
+    # Killed between the renames: the new checkpoint, complete, takes the place of the previous one
+    model.learn(50, callback=[evaluation, trace, saver], reset_num_timesteps=False)
+    kill_at(os, "rename", call=2)
+    with pytest.raises(Killed):
+        saver.save()
+    monkeypatch.undo()
+    assert not folder.exists() and steps(tmp_path / "checkpoint_old") == (100, 100, 100)
+    assert grid_point.complete_checkpoint(folder) == tmp_path / "checkpoint_new"
+    grid_point.finish_interrupted_save(folder)
+    assert steps(folder) == (200, 200, 200) and not (tmp_path / "checkpoint_old").exists()
+
+    # Killed while removing the previous one: the new one is in place, the rest goes
+    model.learn(50, callback=[evaluation, trace, saver], reset_num_timesteps=False)
+    kill_at(shutil, "rmtree", call=2)
+    with pytest.raises(Killed):
+        saver.save()
+    monkeypatch.undo()
+    assert (tmp_path / "checkpoint_old").exists() and grid_point.complete_checkpoint(folder) == folder
+    grid_point.finish_interrupted_save(folder)
+    assert steps(folder) == (250, 250, 250)
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["checkpoint"]

@@ -7,7 +7,8 @@ The run is built by rl-zoo3's ``ExperimentManager`` from ``hyperparams/<algo>.ym
 variant's arguments, in the fixed folder ``<folder>/<env>/<variant>/seed<seed>/<algo>/<env>_1``.
 Every ``--checkpoint-freq`` env steps the model (with its controller state), the replay buffer,
 the random generators and the training and evaluation envs (``zoo_scripts.run_state``) are saved in
-``checkpoint/``; a rerun loads them and continues with ``reset_num_timesteps=False``, appending to
+``checkpoint/``, which a new checkpoint replaces as a whole (a kill at any moment leaves one complete
+checkpoint); a rerun loads them and continues with ``reset_num_timesteps=False``, appending to
 the same monitor CSV, ``evaluations.npz`` and tensorboard run, and trains and evaluates exactly as
 the run that did not stop. (A checkpoint without ``run_state.pkl``, written before it existed,
 resumes with fresh envs and generators: the same updates, other episodes.)
@@ -21,6 +22,7 @@ epoch, ``V`` and whether ``V`` was in the band; and every training episode's end
 import argparse
 import json
 import os
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -31,6 +33,7 @@ from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 
 from zoo_scripts.grid import VARIANTS, run_dir
 from zoo_scripts.run_state import RUN_STATE, restore_run_state, save_run_state
+from zoo_scripts.runner import checkpoint_swap, complete_checkpoint
 
 
 class RunTrace(BaseCallback):
@@ -96,9 +99,14 @@ class RunTrace(BaseCallback):
 class ExactCheckpoint(BaseCallback):
     """
     Saves model, replay buffer and the run's state (its random generators, its training envs and
-    ``evaluation``'s env) every ``save_freq`` env steps, atomically, at the start of a rollout: after
-    the previous ``train()``, so a resumed run repeats no update and skips none. The run's trace goes
-    with them.
+    ``evaluation``'s env) every ``save_freq`` env steps, at the start of a rollout: after the previous
+    ``train()``, so a resumed run repeats no update and skips none. The run's trace goes with them.
+
+    The checkpoint is replaced as a whole: its files are written into ``<folder>_new``, then the
+    previous checkpoint is renamed to ``<folder>_old``, ``<folder>_new`` to ``<folder>`` and
+    ``<folder>_old`` removed. A process killed at any point leaves one complete checkpoint, the
+    previous or the new one, never a model of one step next to a replay buffer of another;
+    :func:`finish_interrupted_save` tidies up before a resume.
     """
 
     def __init__(self, folder: Path, save_freq: int, trace: RunTrace, evaluation: EvalCallback):
@@ -114,14 +122,30 @@ class ExactCheckpoint(BaseCallback):
 
     def save(self) -> None:
         self.last = self.num_timesteps
-        self.folder.mkdir(parents=True, exist_ok=True)
-        self.model.save(self.folder / "model_tmp.zip")
-        self.model.save_replay_buffer(self.folder / "buffer_tmp.pkl")
-        self.trace.save(self.folder / "trace.json")
-        save_run_state(self.folder / "state_tmp.pkl", self.model, self.evaluation.eval_env)
-        os.replace(self.folder / "buffer_tmp.pkl", self.folder / "replay_buffer.pkl")
-        os.replace(self.folder / "state_tmp.pkl", self.folder / RUN_STATE)
-        os.replace(self.folder / "model_tmp.zip", self.folder / "model.zip")  # last: marks a complete checkpoint
+        new, old = checkpoint_swap(self.folder)
+        shutil.rmtree(new, ignore_errors=True)  # what a process killed while writing it left
+        new.mkdir(parents=True)
+        self.model.save(new / "model.zip")
+        self.model.save_replay_buffer(new / "replay_buffer.pkl")
+        self.trace.save(new / "trace.json")
+        save_run_state(new / RUN_STATE, self.model, self.evaluation.eval_env)
+        if self.folder.exists():
+            os.rename(self.folder, old)
+        os.rename(new, self.folder)
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def finish_interrupted_save(checkpoint: Path) -> None:
+    """
+    Leave ``checkpoint`` holding the run's last complete checkpoint (or nothing) after a kill during
+    :meth:`ExactCheckpoint.save`: killed between its two renames, the new checkpoint (complete: the
+    renames follow the writes) takes its place; killed while writing it, the previous one stays.
+    """
+    found = complete_checkpoint(checkpoint)
+    if found is not None and found != checkpoint:
+        os.rename(found, checkpoint)
+    for folder in checkpoint_swap(checkpoint):
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def main() -> None:
@@ -157,6 +181,7 @@ def main() -> None:
     overrides = {**spec["params"], **json.loads(args.hyperparams_json), **namespace.params}
     save_path = run_dir(args.folder, args.env, args.variant, args.seed, algo=spec["algo"])
     checkpoint = save_path / "checkpoint"
+    finish_interrupted_save(checkpoint)
     resuming = (checkpoint / "model.zip").is_file()
     if resuming:
         # Monitor appends to the episodes logged so far instead of truncating them

@@ -5,9 +5,9 @@ lock and launch, and workers that take runs from an Optuna storage used as a wor
 A :class:`Run` is one ``python -m zoo_scripts.grid_point`` process that trains one point (a grid's env,
 variant and seed, or a protocol's row and seed) in its rl-zoo3 run folder
 ``<point folder>/<algo>/<env>_1/``. It is finished when its final model ``<env>.zip`` is there (or its
-archive record is), part-way when it has a checkpoint (``checkpoint/model.zip``: grid_point resumes from
-it), to do otherwise. The point folder holds its log and ``run.lock``, which the worker that trains the
-run holds (and hands to the training process) for as long as it trains it: a run is never trained by two
+archive record is), part-way when it has a checkpoint (``checkpoint/model.zip``, see :func:`complete_checkpoint`:
+grid_point resumes from it), to do otherwise. The point folder holds its log and ``run.lock``, which the worker that
+trains the run holds (and hands to the training process) for as long as it trains it: a run is never trained by two
 processes at once, whatever the queue says.
 
 The queue is an Optuna study: every run to do is enqueued once as a trial (its key in ``fixed_params``),
@@ -57,6 +57,28 @@ def with_repository_on_path() -> dict[str, str]:
     return dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
 
 
+def checkpoint_swap(checkpoint: Path) -> tuple[Path, Path]:
+    """
+    Where grid_point writes a run's next checkpoint (``<checkpoint>_new``) and where it moves the previous one
+    (``<checkpoint>_old``) while the new one takes its place.
+    """
+    return checkpoint.with_name(checkpoint.name + "_new"), checkpoint.with_name(checkpoint.name + "_old")
+
+
+def complete_checkpoint(checkpoint: Path) -> Path | None:
+    """
+    The folder with a run's last complete checkpoint: ``checkpoint`` when it holds a ``model.zip``; after a kill
+    between the two renames of grid_point's swap (``checkpoint`` moved to ``<checkpoint>_old``), the new one,
+    complete since the swap starts only after its last write; None without one.
+    """
+    if checkpoint.exists():
+        return checkpoint if (checkpoint / "model.zip").is_file() else None
+    new, old = checkpoint_swap(checkpoint)
+    if not old.exists():
+        return None  # never saved, or killed while writing the first checkpoint
+    return new if new.exists() else old
+
+
 @dataclass(frozen=True)
 class Run:
     """One training run: its queue key, its rl-zoo3 run folder, and the ``zoo_scripts.grid_point`` command that trains it."""
@@ -92,10 +114,10 @@ class Run:
 
     def checkpoint_step(self) -> int | None:
         """The env step of the run's last checkpoint (``num_timesteps`` in its ``model.zip``), None without one."""
-        path = self.folder / "checkpoint" / "model.zip"
-        if not path.is_file():
+        found = complete_checkpoint(self.folder / "checkpoint")
+        if found is None:
             return None
-        with zipfile.ZipFile(path) as archive:
+        with zipfile.ZipFile(found / "model.zip") as archive:
             return int(json.loads(archive.read("data"))["num_timesteps"])
 
     def status(self) -> str:
