@@ -249,6 +249,9 @@ BAD_ARGUMENTS = [
     (dict(ent_coef="autox"), "ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>'"),
     (dict(ent_coef="auto_-1"), "ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>'"),
     (dict(ent_coef=0.0), "ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>'"),
+    (dict(ent_coef="-0.1"), "ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>'"),
+    (dict(ent_coef="nan"), "ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>'"),
+    (dict(ent_coef="fixed"), "ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>'"),
     (dict(target_entropy="high"), r"target_entropy must be one of \('auto', 'reference'\) or a float"),
     (dict(entropy_units="nats"), r"entropy_units must be one of \('squashed', 'env'\)"),
     (dict(ent_coef_learning_rate=0), r"ent_coef_learning_rate must be None \(= learning_rate\) or a float > 0"),
@@ -281,6 +284,14 @@ BAD_ARGUMENTS = [
 def test_bad_arguments_raise_naming_them(kwargs, message):
     with pytest.raises(ValueError, match=message):
         DSAC("MlpPolicy", "Pendulum-v1", **kwargs)
+
+
+def test_ent_coef_as_text_is_read_as_sb3_sac_reads_it():
+    """A float's text is a fixed alpha (SAC: ``float(ent_coef)``); ``"auto_<x>"`` is learned from x."""
+    fixed = DSAC("MlpPolicy", "Pendulum-v1", ent_coef="0.1")
+    assert fixed.ent_coef_value == pytest.approx(0.1) and not fixed.learns_ent_coef and fixed.ent_coef_optimizer is None
+    learned = DSAC("MlpPolicy", "Pendulum-v1", ent_coef="auto_0.1")
+    assert learned.ent_coef_value == pytest.approx(0.1) and learned.learns_ent_coef
 
 
 def test_matmul_precision_holds_inside_the_update_only():

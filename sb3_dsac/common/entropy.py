@@ -31,17 +31,27 @@ def log_prob_shift(action_space: spaces.Box, entropy_units: str) -> float:
     return -float(np.log(half_widths).sum())
 
 
+def is_learned(ent_coef: object) -> bool:
+    """Whether an ``ent_coef`` argument asks for a learned alpha (``"auto"``, ``"auto_<x>"``), as in SB3's SAC."""
+    return isinstance(ent_coef, str) and ent_coef.startswith("auto")
+
+
 def initial_ent_coef(ent_coef: object) -> float | None:
-    """The initial alpha of an ``ent_coef`` argument (a float, ``"auto"`` or ``"auto_<x>"``), None if invalid."""
+    """
+    The initial alpha of an ``ent_coef`` argument, None if invalid: a float (or its text, ``"0.1"``, which
+    SB3's SAC takes as ``float(ent_coef)``), ``"auto"`` (1) or ``"auto_<x>"`` (x).
+    """
+    if ent_coef == "auto":
+        return 1.0
     if isinstance(ent_coef, str):
-        if ent_coef == "auto":
-            return 1.0
-        prefix, _, init = ent_coef.partition("_")
+        prefix, underscore, text = ent_coef.partition("_")
+        if is_learned(ent_coef) and not (prefix == "auto" and underscore):
+            return None  # "autox", "auto-0.1"
         try:
-            value = float(init)
+            value = float(text if is_learned(ent_coef) else ent_coef)
         except ValueError:
             return None
-        return value if prefix == "auto" and math.isfinite(value) and value > 0 else None
+        return value if math.isfinite(value) and value > 0 else None
     return float(ent_coef) if is_positive_number(ent_coef) else None  # type: ignore[arg-type]
 
 
@@ -55,7 +65,7 @@ class EntropyCoefficient:
     place, so its optimiser and saving stay valid, and the dual step stays off until :meth:`unfreeze`.
     That switch, :attr:`frozen`, is a plain bool: reading it never waits for a device.
 
-    :param ent_coef: A float (fixed alpha), ``"auto"`` (learned, starting at 1) or ``"auto_<x>"``
+    :param ent_coef: A float or its text (fixed alpha), ``"auto"`` (learned, starting at 1) or ``"auto_<x>"``
         (learned, starting at x)
     :param target_entropy: Target entropy of the dual update
     :param learning_rate: Adam learning rate of the dual update
@@ -68,7 +78,7 @@ class EntropyCoefficient:
             raise ValueError(f"ent_coef must be a float > 0, 'auto' or 'auto_<initial value > 0>', got {ent_coef!r}")
         self.ent_coef = ent_coef
         self.target_entropy = float(target_entropy)
-        learned = isinstance(ent_coef, str)
+        learned = is_learned(ent_coef)
         self.log_ent_coef = th.full((1,), math.log(init_value), device=device, requires_grad=learned)
         # fused: one kernel per step, a third of the foreach loop's cost on a single scalar
         self.optimizer = th.optim.Adam([self.log_ent_coef], lr=learning_rate, fused=True) if learned else None
