@@ -243,6 +243,17 @@ def test_the_reward_controller_drives_sac_and_tqc(tmp_path, algo, ent_coef):
         assert loaded.ent_coef_tensor.item() == pytest.approx(0.1)
 
 
+def test_a_decay_runs_on_sac_with_its_default_signal():
+    """A decay never reads V: on SAC (no predicted return) it decays as on DSAC, logging V as nan."""
+    model = SAC("MlpPolicy", "Pendulum-v1", ent_coef=0.3, **SMALL)
+    controller = ExponentialDecayAlpha(decay_rate=0.1, epoch_length=50, initial_alpha=0.2)
+    assert controller.variance_source == "return"
+    model.learn(300, callback=controller)
+    assert controller.state["epoch"] == 5 and len(controller.state["signal"]) == 0
+    assert model.ent_coef_tensor.item() == pytest.approx(0.2 * np.exp(-0.1 * 5))
+    assert np.isnan(model.logger.name_to_value["adapt/variance"])
+
+
 def test_the_critic_loss_controller_reads_sac_losses():
     model = SAC("MlpPolicy", "Pendulum-v1", **SMALL)
     controller = LinearAdaptiveAlpha(beta=0.1, epoch_length=50, variance_source="critic_loss", window=20)
@@ -336,10 +347,11 @@ def test_a_controller_at_a_clamp_for_k_epochs_warns_once_and_logs_it():
     assert model.logger.name_to_value["adapt/at_clamp"] == 1.0
 
 
-def test_return_source_needs_a_distributional_critic():
+@pytest.mark.parametrize("rule", [LinearAdaptiveAlpha, ExponentialAdaptiveAlpha, MultiplicativeAlpha])
+def test_return_source_needs_a_distributional_critic(rule):
     model = SAC("MlpPolicy", "Pendulum-v1", **SMALL)
     with pytest.raises(ValueError, match="variance_source='return' needs a distributional critic"):
-        model.learn(10, callback=LinearAdaptiveAlpha(variance_source="return"))
+        model.learn(10, callback=rule(variance_source="return"))
 
 
 BAD_PARAMETERS = [

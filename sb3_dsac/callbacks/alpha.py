@@ -11,7 +11,8 @@ Direction: the paper's equations lower alpha when ``V`` is above the band and ra
 its abstract and conclusion read as the opposite ("high uncertainty, broad exploration"). The
 controllers follow the equations.
 
-The ``"reward"`` and ``"critic_loss"`` sources also work on SB3 ``SAC`` and sb3-contrib ``TQC``.
+The ``"reward"`` and ``"critic_loss"`` sources also work on SB3 ``SAC`` and sb3-contrib ``TQC``, and so do
+the two decays, which never read ``V``, with any source.
 A controller reaches the model only through :mod:`sb3_dsac.callbacks.target`.
 """
 
@@ -304,8 +305,10 @@ class AlphaController(BaseCallback, ABC):
 
     def _init_callback(self) -> None:
         self.target = alpha_target(self.model)
-        if self.variance_source == "return":
-            self.target.update_signal("return", 0)  # raises for a model without a distributional critic
+        # A decay never reads V: on a model without the signal (SAC / TQC: no "return") it runs and logs V as nan
+        self.collects = self.target.has_signal(self.variance_source)
+        if not self.collects and self.uses_variance:
+            self.target.update_signal(self.variance_source, 0)  # raises, naming the sources the model has
         saved = self.target.controller_state
         if isinstance(saved, Mapping) and saved.get("kind") == type(self).__name__:
             # Resume: alpha is the model's; epoch, counters, reference and signal window continue
@@ -339,15 +342,15 @@ class AlphaController(BaseCallback, ABC):
         self._collect_updates()
         if self._in_warmup():
             self._start_epoch()  # the clock restarts until learning starts
-        elif self._epoch_due() and len(self.state.signal) >= 2:
-            self._end_epoch()
+        elif self._epoch_due() and (len(self.state.signal) >= 2 or not self.uses_variance):
+            self._end_epoch()  # a rule that reads V waits for a signal to measure it on
         # Set alpha before every train(), an epoch's or not: SAC / TQC may run their own dual step
         self.target.set_alpha(self.state.alpha)
 
     def _collect_updates(self) -> None:
         """Append the statistics of the updates made since the last call (``"reward"`` collects in ``_on_step``)."""
         n_new = self.target.n_updates - self.state.n_updates_seen
-        if self.variance_source == "reward" or n_new <= 0:
+        if self.variance_source == "reward" or n_new <= 0 or not self.collects:
             return
         self.state.n_updates_seen = self.target.n_updates
         self.state.signal.extend(self.target.update_signal(self.variance_source, n_new))
@@ -369,7 +372,7 @@ class AlphaController(BaseCallback, ABC):
 
     def _end_epoch(self) -> None:
         """Measure ``V`` of the window; step alpha by the rule, or measure the reference of ``V`` (its first epoch)."""
-        raw = window_variance(self.variance_source, self.state.signal)
+        raw = window_variance(self.variance_source, self.state.signal) if self.state.signal else math.nan
         self._start_epoch()
         if self.uses_variance and self.variance_scale in ("relative", "peak"):
             if self.variance_scale == "relative" and self.state.reference is None:

@@ -62,6 +62,10 @@ class AlphaTarget(ABC):
         the model kept fewer).
         """
 
+    def has_signal(self, source: str) -> bool:
+        """Whether the model gives the per-update values of ``source`` (``"reward"`` comes from the env)."""
+        return True
+
     @property
     def controller_state(self) -> dict[str, Any] | None:
         """The controller state the model carries, as the plain dict that files keep (None if none)."""
@@ -131,8 +135,11 @@ class SB3Target(AlphaTarget):
             else:
                 self.model.ent_coef_tensor.fill_(value)  # type: ignore[attr-defined]
 
+    def has_signal(self, source: str) -> bool:
+        return source not in ("return", "return_mean")
+
     def update_signal(self, source: str, n_new: int) -> Sequence[float]:
-        if source in ("return", "return_mean"):
+        if not self.has_signal(source):
             raise ValueError(
                 f"variance_source='return' needs a distributional critic (DSAC); {type(self.model).__name__} has none: "
                 "use variance_source='reward' or 'critic_loss'"
