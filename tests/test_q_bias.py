@@ -6,6 +6,7 @@ import pytest
 import torch as th
 from sb3_contrib import TQC
 from stable_baselines3 import SAC
+from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_dsac import DSAC
 from sb3_dsac.callbacks import QBiasCallback, soft_returns
@@ -73,6 +74,15 @@ def test_the_meter_runs_during_training_of_each_algorithm(tmp_path, algo):
     saved = np.load(tmp_path / "q_bias.npz")
     np.testing.assert_array_equal(saved["arr_0"], [100, 200])
     assert np.all(np.isfinite(saved["arr_1"])) and np.all(saved["arr_2"] >= 0)
+
+
+def test_the_meter_counts_env_steps_of_all_envs_and_of_the_run_it_resumes():
+    model = DSAC("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=3, seed=0), **TINY)
+    meter = QBiasCallback(gym.make("Pendulum-v1"), eval_freq=100, n_episodes=1)
+    model.learn(240, callback=meter)  # steps 3, 6, ..., 240: crosses 100 at 102, 200 at 201
+    assert [step for step, _, _ in meter.history] == [102, 201]
+    model.learn(120, callback=meter, reset_num_timesteps=False)  # 243, ..., 360: 300 at 300
+    assert [step for step, _, _ in meter.history] == [102, 201, 300]
 
 
 class ThreeStepsWideActions(ThreeSteps):

@@ -68,7 +68,8 @@ class QBiasCallback(BaseCallback):
 
     :param eval_env: A single (not vectorised) environment of the same task, giving the
         observations the model trains on (the same wrappers and normalisation)
-    :param eval_freq: Evaluate every this many env steps
+    :param eval_freq: Evaluate every this many env steps (of all envs together: at 10 000, 20 000, ...,
+        with any number of envs, and on the run's own step count when it resumes)
     :param n_episodes: Episodes per evaluation
     :param log_path: Folder for ``q_bias.npz`` (timesteps, mean, std), or None
     :param verbose: 1 prints each evaluation
@@ -85,7 +86,8 @@ class QBiasCallback(BaseCallback):
         self.history: list[tuple[int, float, float]] = []
 
     def _on_step(self) -> bool:
-        if self.n_calls % self.eval_freq == 0:
+        # Each call is one step of every env: evaluate when it crosses a multiple of eval_freq env steps
+        if self.num_timesteps // self.eval_freq > (self.num_timesteps - self.model.n_envs) // self.eval_freq:
             self.evaluate()
         return True
 
