@@ -186,7 +186,8 @@ def test_a_run_killed_anywhere_in_a_checkpoints_save_keeps_one_complete_checkpoi
 
     assert steps(folder) == (100, 100, 100)
 
-    def kill_at(module, name: str, call: int = 1):
+    def save_killed_at(module, name: str, call: int = 1) -> None:
+        """``saver.save()``, killed at the ``call``-th call of ``module.name``."""
         original, calls = getattr(module, name), []
 
         def killed(*args, **kwargs):
@@ -196,12 +197,12 @@ def test_a_run_killed_anywhere_in_a_checkpoints_save_keeps_one_complete_checkpoi
             return original(*args, **kwargs)
 
         monkeypatch.setattr(module, name, killed)
+        with pytest.raises(Killed):
+            saver.save()
+        monkeypatch.undo()
 
     # Killed while writing the new checkpoint: the previous one stays, the partial one goes
-    kill_at(grid_point, "save_run_state")
-    with pytest.raises(Killed):
-        saver.save()
-    monkeypatch.undo()
+    save_killed_at(grid_point, "save_run_state")
     assert (tmp_path / "checkpoint_new" / "model.zip").is_file()
     assert grid_point.complete_checkpoint(folder) == folder
     grid_point.finish_interrupted_save(folder)
@@ -209,10 +210,7 @@ def test_a_run_killed_anywhere_in_a_checkpoints_save_keeps_one_complete_checkpoi
 
     # Killed between the renames: the new checkpoint, complete, takes the place of the previous one
     model.learn(50, callback=[evaluation, trace, saver], reset_num_timesteps=False)
-    kill_at(os, "rename", call=2)
-    with pytest.raises(Killed):
-        saver.save()
-    monkeypatch.undo()
+    save_killed_at(os, "rename", call=2)
     assert not folder.exists() and steps(tmp_path / "checkpoint_old") == (100, 100, 100)
     assert grid_point.complete_checkpoint(folder) == tmp_path / "checkpoint_new"
     grid_point.finish_interrupted_save(folder)
@@ -220,10 +218,7 @@ def test_a_run_killed_anywhere_in_a_checkpoints_save_keeps_one_complete_checkpoi
 
     # Killed while removing the previous one: the new one is in place, the rest goes
     model.learn(50, callback=[evaluation, trace, saver], reset_num_timesteps=False)
-    kill_at(shutil, "rmtree", call=2)
-    with pytest.raises(Killed):
-        saver.save()
-    monkeypatch.undo()
+    save_killed_at(shutil, "rmtree", call=2)
     assert (tmp_path / "checkpoint_old").exists() and grid_point.complete_checkpoint(folder) == folder
     grid_point.finish_interrupted_save(folder)
     assert steps(folder) == (250, 250, 250)

@@ -41,14 +41,13 @@ def initial_ent_coef(ent_coef: object) -> float | None:
     The initial alpha of an ``ent_coef`` argument, None if invalid: a float (or its text, ``"0.1"``, which
     SB3's SAC takes as ``float(ent_coef)``), ``"auto"`` (1) or ``"auto_<x>"`` (x).
     """
-    if ent_coef == "auto":
-        return 1.0
     if isinstance(ent_coef, str):
-        prefix, underscore, text = ent_coef.partition("_")
-        if is_learned(ent_coef) and not (prefix == "auto" and underscore):
+        if ent_coef == "auto":
+            return 1.0
+        if is_learned(ent_coef) and not ent_coef.startswith("auto_"):
             return None  # "autox", "auto-0.1"
         try:
-            value = float(text if is_learned(ent_coef) else ent_coef)
+            value = float(ent_coef.removeprefix("auto_"))
         except ValueError:
             return None
         return value if math.isfinite(value) and value > 0 else None
