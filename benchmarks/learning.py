@@ -615,13 +615,16 @@ def trace(folder: Path, protocol: str, row: str, seed: int) -> list[dict[str, An
 def at_budget(steps: np.ndarray, budget: int, eval_freq: int) -> int | None:
     """
     The index of the evaluation at ``budget`` env steps, None if there is none. With ``n_envs`` envs rl-zoo3
-    evaluates every ``eval_freq // n_envs`` rollout steps, so an evaluation lands up to a few ``n_envs`` steps
-    before a multiple of ``eval_freq``: the nearest one within 1 % of ``eval_freq`` counts.
+    evaluates every ``eval_freq // n_envs`` rollout steps, so the k-th evaluation lands ``k * (eval_freq % n_envs)``
+    steps before ``k * eval_freq``, never after it: the last evaluation at or before ``budget`` counts if it is
+    less than half an ``eval_freq`` before it.
     """
-    if not len(steps):
+    steps = np.asarray(steps)
+    before = np.flatnonzero(steps <= budget)
+    if not len(before):
         return None
-    index = int(np.argmin(np.abs(np.asarray(steps) - budget)))
-    return index if abs(int(steps[index]) - budget) <= eval_freq // 100 else None
+    index = int(before[-1])
+    return index if budget - int(steps[index]) < eval_freq / 2 else None
 
 
 def scores_at(folder: Path, protocol: str, row: str, budget: int) -> np.ndarray:
@@ -1084,8 +1087,9 @@ def claims_table(folder: Path, claims: tuple[Claim, ...]) -> str:
     lines += [
         "",
         "a and b: IQM [95 % CI] of the seeds' mean deterministic evaluation return over the protocol's last"
-        " evaluations (the final-window column of its table). A claim is reproduced when a's 95 % stratified-bootstrap"
-        " interval lies above b's, not reproduced when it lies below, inconclusive when they overlap.",
+        " evaluations (the final-window column of its table; the final budget's column where the window is one"
+        " evaluation). A claim is reproduced when a's 95 % stratified-bootstrap interval lies above b's, not"
+        " reproduced when it lies below, inconclusive when they overlap (the ends compared before rounding).",
     ]
     return "\n".join(lines)
 

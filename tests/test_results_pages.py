@@ -45,6 +45,11 @@ def test_an_evaluation_of_six_envs_counts_at_the_budget_it_lands_next_to():
     assert at_budget(steps, 500_000, 25_000) == 19
     assert at_budget(steps, 512_500, 25_000) is None  # half an evaluation away is no evaluation of that budget
     assert at_budget(np.arange(1, 11) * 1000, 6000, 1000) == 5  # one env: exact
+    assert at_budget(steps, 10_000, 25_000) is None  # before the first evaluation
+    # The shortfall adds up, 4 steps an evaluation: 2 000 000 steps' evaluation lands 320 steps early and still counts
+    long = np.arange(1, 81) * 4166 * 6
+    assert 2_000_000 - long[-1] == 320 and at_budget(long, 2_000_000, 25_000) == 79
+    assert at_budget(long, 1_000_000, 25_000) == 39
 
 
 def test_a_claim_is_reproduced_only_when_the_intervals_separate(archive):
