@@ -4,8 +4,8 @@
 # losses, SB3 SAC's update schedule: lr 3e-4, policy_delay 1) on SAC's 2 x 256 ReLU networks and
 # the 1e4-step warm-up of rl-zoo3's SAC and TQC presets. Humanoid and Swimmer carry the paper's
 # Table 2 set (5 x 256 GELU, buffer 5e5, batch 256, gamma 0.99, policy delay 2, tau 0.001,
-# reward scale 0.2, clip bound 10, 6 actor envs) with its best variant, the exponential
-# variance-adaptive controller, as a YAML callback. The other four variants of the paper are
+# reward scale 0.2, clip bound 10, 6 actor envs) with the variant the paper reports best, the
+# exponential variance-adaptive controller, as a YAML callback (measured here: see Humanoid-v4). The other four variants of the paper are
 # `-params` overrides (docs: guide/rl_zoo.md), for example the DSAC-T baseline:
 #   python -m rl_zoo3.train --algo dsac --env Swimmer-v4 -params callback:None
 
@@ -52,7 +52,12 @@ paper-table-2: &paper-table-2
         v_low: 0.05
         v_high: 0.5
 
-# Humanoid's actions are bounded by +-0.4: the reference's target entropy -dim(A) is in those units
+# Humanoid's actions are bounded by +-0.4: the reference's target entropy -dim(A) is in those units.
+# Measured on Humanoid-v4 (benchmarks/learning.py protocol paper-humanoid, 500 000 steps, seeds 0-3;
+# docs/results/paper.md): this entry as shipped is the exp-adaptive row, and it did not beat the
+# DSAC-T baseline (`-params callback:None`, the dsac-t row): final-window IQM 324 [292, 392] against
+# 430 [361, 563], inconclusive (intervals overlap), P(a seed beats a baseline seed) 0.06. Its
+# controller held alpha at alpha_min from about 70 000 steps on. The entry stays the paper's.
 Humanoid-v4:
   <<: *paper-table-2
   target_entropy: reference
