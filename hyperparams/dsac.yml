@@ -5,8 +5,9 @@
 # the 1e4-step warm-up of rl-zoo3's SAC and TQC presets. Humanoid and Swimmer carry the paper's
 # Table 2 set (5 x 256 GELU, buffer 5e5, batch 256, gamma 0.99, policy delay 2, tau 0.001,
 # reward scale 0.2, clip bound 10, 6 actor envs) with the variant the paper reports best, the
-# exponential variance-adaptive controller, as a YAML callback (measured here: see Humanoid-v4). The other four variants of the paper are
-# `-params` overrides (docs: guide/rl_zoo.md), for example the DSAC-T baseline:
+# exponential variance-adaptive controller, as a YAML callback (measured here: see Humanoid-v4).
+# The other four variants of the paper are `-params` overrides (docs: guide/rl_zoo.md), for
+# example the DSAC-T baseline:
 #   python -m rl_zoo3.train --algo dsac --env Swimmer-v4 -params callback:None
 
 Pendulum-v1:
