@@ -262,6 +262,15 @@ def test_the_critic_loss_controller_reads_sac_losses():
     assert controller.state["epoch"] >= 2
 
 
+def test_the_critic_loss_controller_keeps_sac_losses_across_logger_dumps():
+    """SAC records one critic loss per train(); a dump inside the next rollout (log_interval=1) must not lose it."""
+    model = SAC("MlpPolicy", "Pendulum-v1", **SMALL)  # one env step, then one train(), per loop; 200-step episodes
+    controller = LinearAdaptiveAlpha(beta=0.1, epoch_length=10_000, variance_source="critic_loss", window=1_000)
+    model.learn(450, callback=controller, log_interval=1)  # dumps at the episode ends, steps 200 and 400
+    assert model._n_updates == 400  # train() after steps 51-450; the last one's loss has no rollout after it
+    assert len(controller.state["signal"]) == 399
+
+
 def test_two_controllers_in_one_run_are_refused():
     model = DSAC("MlpPolicy", "Pendulum-v1", alpha_controller=dict(kind="linear_adaptive", beta=0.3), **SMALL)
     with pytest.raises(ValueError, match="two alpha controllers would drive alpha in one run"):

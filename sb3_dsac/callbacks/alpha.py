@@ -329,6 +329,11 @@ class AlphaController(BaseCallback, ABC):
         self.target.set_alpha(self.state.alpha)
         self.target.controller_state = self.state
 
+    def _on_rollout_start(self) -> None:
+        # Right after train(): SB3 SAC / TQC keep only its last critic loss, in the logger, which a
+        # dump inside the coming rollout (an episode's end at log_interval) would clear
+        self._collect_updates()
+
     def _on_step(self) -> bool:
         if self.variance_source == "reward":
             scale = self.target.reward_scale
@@ -338,7 +343,8 @@ class AlphaController(BaseCallback, ABC):
         return True
 
     def _on_rollout_end(self) -> None:
-        # Right before train(): collect, then end the epoch if one is due (epochs start with learning)
+        # Right before train(): collect (DSAC keeps every update's values), then end the epoch if one is due
+        # (epochs start with learning)
         self._collect_updates()
         if self._in_warmup():
             self._start_epoch()  # the clock restarts until learning starts
