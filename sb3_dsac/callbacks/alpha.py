@@ -330,8 +330,8 @@ class AlphaController(BaseCallback, ABC):
         self.target.controller_state = self.state
 
     def _on_rollout_start(self) -> None:
-        # Right after train(): SB3 SAC / TQC keep only its last critic loss, in the logger, which a
-        # dump inside the coming rollout (an episode's end at log_interval) would clear
+        # Collect right after train(), not before the next one: SB3 SAC / TQC keep only its last critic
+        # loss, in the logger, which a dump inside the coming rollout (an episode's end at log_interval) clears
         self._collect_updates()
 
     def _on_step(self) -> bool:
@@ -343,9 +343,8 @@ class AlphaController(BaseCallback, ABC):
         return True
 
     def _on_rollout_end(self) -> None:
-        # Right before train(): collect (DSAC keeps every update's values), then end the epoch if one is due
-        # (epochs start with learning)
-        self._collect_updates()
+        # Right before train() (the updates since the last one were collected at this rollout's start): end
+        # the epoch if one is due (epochs start with learning)
         if self._in_warmup():
             self._start_epoch()  # the clock restarts until learning starts
         elif self._epoch_due() and (len(self.state.signal) >= 2 or not self.uses_variance):
