@@ -11,7 +11,9 @@ algorithm plus hyperparameter overrides on top of its preset). Every (row, seed)
 ``python -m zoo_scripts.grid_point`` in ``<folder>/<protocol>/<env>/<row>/seed<seed>/<algo>/<env>_1/``
 (an ordinary rl-zoo3 run folder: ``evaluations.npz``, monitor CSV, tensorboard, config). ``run``
 skips finished runs and resumes interrupted ones from their last checkpoint, so the same command
-continues a grid after a reboot; runs start seed by seed, so a partial grid is balanced across rows.
+continues a grid after a reboot (``pkill -USR1 -f zoo_scripts.grid_point`` before a planned stop
+checkpoints every running run at its next rollout start); runs start seed by seed, so a partial grid is
+balanced across rows.
 The runs are those of ``zoo_scripts/runner.py``, the grid's runner: ``--workers`` threads take them from
 its queue, which ``--storage``, ``--study-name`` and ``--join`` share across machines
 (``docs/guides/cluster.md``). Evaluation is rl-zoo3's: deterministic actions on a separate env, every

@@ -223,3 +223,37 @@ def test_a_run_killed_anywhere_in_a_checkpoints_save_keeps_one_complete_checkpoi
     grid_point.finish_interrupted_save(folder)
     assert steps(folder) == (250, 250, 250)
     assert sorted(path.name for path in tmp_path.iterdir()) == ["checkpoint"]
+
+
+def test_sigusr1_asks_a_running_grid_point_for_a_checkpoint_that_resumes_exactly(tmp_path):
+    """``kill -USR1``: a checkpoint at the next rollout start, far from any periodic one, and training goes on."""
+    import signal
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    overrides = dict(learning_starts=50, policy_kwargs="dict(net_arch=[32])")
+    command = [
+        sys.executable, "-m", "zoo_scripts.grid_point", "--env", "Pendulum-v1", "--variant", "dsac", "--algo", "dsac",
+        "--seed", "0", "-f", str(tmp_path), "-n", "1600", "--eval-freq", "400", "--eval-episodes", "1",
+        "--checkpoint-freq", str(10**6), "--hyperparams-json", json.dumps(overrides),
+    ]  # fmt: skip
+    process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []
+    for line in process.stdout:  # training has begun once the first evaluation is printed
+        lines.append(line)
+        if line.startswith("Eval num_timesteps=400"):
+            process.send_signal(signal.SIGUSR1)
+            break
+    lines += process.communicate(timeout=600)[0].splitlines()
+    assert process.returncode == 0, "".join(lines)[-3000:]
+    asked = [int(line.split()[2]) for line in lines if line.startswith("Checkpoint at")]
+    assert len(asked) == 1 and 400 <= asked[0] < 1600, asked  # without the signal: no checkpoint before 10**6 steps
+
+    run = tmp_path / "Pendulum-v1" / "dsac" / "seed0" / "dsac" / "Pendulum-v1_1"
+    assert load_from_zip_file(run / "checkpoint" / "model.zip")[0]["num_timesteps"] == asked[0]
+    uninterrupted = outcome(run)
+    assert uninterrupted["steps"][0] == 1600  # the run trained on to its budget after the checkpoint
+    (run / "Pendulum-v1.zip").unlink()  # as if the process had been stopped right after its checkpoint
+    rerun = subprocess.run(command, env=env, capture_output=True, text=True, timeout=600)
+    assert rerun.returncode == 0, rerun.stdout[-3000:]
+    assert f"Resuming Pendulum-v1 dsac seed 0 at {asked[0]} steps" in rerun.stdout
+    assert_same_run(outcome(run), uninterrupted)

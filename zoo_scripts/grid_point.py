@@ -13,6 +13,13 @@ the same monitor CSV, ``evaluations.npz`` and tensorboard run, and trains and ev
 the run that did not stop. (A checkpoint without ``run_state.pkl``, written before it existed,
 resumes with fresh envs and generators: the same updates, other episodes.)
 
+``kill -USR1 <pid>`` asks a running grid point for a checkpoint now: it writes one at its next
+rollout start, as the periodic ones (and prints ``Checkpoint at <steps> steps, asked for``), then
+trains on. Before stopping a machine whose disk is kept, ``pkill -USR1 -f zoo_scripts.grid_point``
+bounds what the stop loses to the steps of one rollout instead of up to ``--checkpoint-freq``.
+(On a run started before this existed, SIGUSR1's default action ends the process; a rerun resumes it
+from its last checkpoint.)
+
 Every ``--trace-freq`` env steps the run also appends to its trace (``trace.json``, saved with each
 checkpoint and at the end): the env step, the CPU seconds the run has taken to get there (the
 processes before a resume count up to their checkpoint), alpha, and with an alpha controller its
@@ -23,6 +30,8 @@ import argparse
 import json
 import os
 import shutil
+import signal
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -107,17 +116,32 @@ class ExactCheckpoint(BaseCallback):
     ``<folder>_old`` removed. A process killed at any point leaves one complete checkpoint, the
     previous or the new one, never a model of one step next to a replay buffer of another;
     :func:`finish_interrupted_save` tidies up before a resume.
+
+    ``asked``, when given, asks for a checkpoint out of turn: set (by a signal handler, say), it
+    makes the next rollout start save one and is cleared.
     """
 
-    def __init__(self, folder: Path, save_freq: int, trace: RunTrace, evaluation: EvalCallback):
+    def __init__(
+        self,
+        folder: Path,
+        save_freq: int,
+        trace: RunTrace,
+        evaluation: EvalCallback,
+        asked: threading.Event | None = None,
+    ):
         super().__init__()
         self.folder, self.save_freq, self.last, self.trace, self.evaluation = folder, save_freq, 0, trace, evaluation
+        self.asked = asked
 
     def _on_step(self) -> bool:
         return True
 
     def _on_rollout_start(self) -> None:
-        if self.num_timesteps - self.last >= self.save_freq:
+        if self.asked is not None and self.asked.is_set():
+            self.asked.clear()
+            self.save()
+            print(f"Checkpoint at {self.num_timesteps} steps, asked for", flush=True)
+        elif self.num_timesteps - self.last >= self.save_freq:
             self.save()
 
     def save(self) -> None:
@@ -165,6 +189,8 @@ def main() -> None:
     parser.add_argument("-params", "--params", nargs="*", default=[])
     args = parser.parse_args()
     th.set_num_threads(1)
+    asked = threading.Event()  # from here on SIGUSR1 asks for a checkpoint instead of ending the process
+    signal.signal(signal.SIGUSR1, lambda signum, frame: asked.set())
 
     from rl_zoo3.exp_manager import ExperimentManager
     from rl_zoo3.utils import ALGOS, StoreDict
@@ -223,7 +249,7 @@ def main() -> None:
     remaining = args.n_timesteps - model.num_timesteps
     saved_trace = checkpoint / "trace.json"
     trace = RunTrace(args.trace_freq, json.loads(saved_trace.read_text()) if resuming and saved_trace.is_file() else None)
-    saver = ExactCheckpoint(checkpoint, args.checkpoint_freq, trace, evaluation)
+    saver = ExactCheckpoint(checkpoint, args.checkpoint_freq, trace, evaluation, asked)
     saver.last = model.num_timesteps
     if exact:
         restore_run_state(checkpoint / RUN_STATE, model, evaluation.eval_env)
