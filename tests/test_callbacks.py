@@ -470,3 +470,70 @@ def test_next_alpha_is_pure():
     before = dict(controller.state)
     assert controller.next_alpha(0.5, 0.0, 2, alpha0=0.8) == pytest.approx(0.8 * math.exp(-0.2))
     assert dict(controller.state) == before
+
+
+@pytest.mark.parametrize(
+    "n_envs, train_freq, epoch_length, n_steps, epochs",
+    [
+        (6, 1, 100, 1200, 12),  # rollouts of 6 steps end at 102, 204, 300, ...: epochs of 100 steps on average
+        (1, 250, 100, 1000, 10),  # rollouts of 250 steps end 2 or 3 epochs each
+        (6, 1, "episode", 2400, 12),  # Pendulum's episodes (200 steps) end in all six envs at once
+    ],
+)
+def test_every_epoch_ends_once_with_rollouts_of_several_steps(n_envs, train_freq, epoch_length, n_steps, epochs):
+    from stable_baselines3.common.env_util import make_vec_env
+
+    env = make_vec_env("Pendulum-v1", n_envs=n_envs, seed=0)
+    model = DSAC("MlpPolicy", env, **dict(SMALL, learning_starts=0, train_freq=train_freq))
+    controller = LinearDecayAlpha(gamma_decay=0.01, epoch_length=epoch_length, variance_source="reward", initial_alpha=0.5)
+    model.learn(n_steps, callback=controller)
+    assert model.num_timesteps == n_steps and controller.state["epoch"] == epochs
+    assert model.ent_coef_value == pytest.approx(0.5 - 0.01 * epochs)
+
+
+def test_a_saved_state_that_measured_v_otherwise_starts_a_fresh_controller(tmp_path):
+    model = DSAC("MlpPolicy", "Pendulum-v1", **SMALL)
+    kwargs = dict(beta=0.5, epoch_length=50, window=50, initial_alpha=0.3)
+    model.learn(300, callback=ExponentialAdaptiveAlpha(variance_source="reward", **kwargs))
+    model.save(tmp_path / "model.zip")
+
+    same = ExponentialAdaptiveAlpha(variance_source="reward", **kwargs)
+    DSAC.load(tmp_path / "model.zip", env=model.get_env()).learn(50, callback=same, reset_num_timesteps=False)
+    assert same.state["epoch"] == 5  # 4 epochs after the reference one, and one more
+    loaded = DSAC.load(tmp_path / "model.zip", env=model.get_env())
+    other = ExponentialAdaptiveAlpha(variance_source="critic_loss", **kwargs)
+    with pytest.warns(UserWarning, match=r"saved with \{'variance_source': 'reward'\}.*starts afresh"):
+        loaded.learn(50, callback=other, reset_num_timesteps=False)
+    # The reward window and its reference are not the critic loss's: a new reference epoch, alpha from 0.3
+    assert other.state["epoch"] == 0 and other.state["reference"] is not None
+    assert loaded.ent_coef_value == pytest.approx(0.3)
+    # Its window holds the critic losses of the updates since the resume, none of the reward window's values
+    # (the last update's is read at the next rollout start)
+    assert list(other.state["signal"]) == pytest.approx(list(loaded.update_stats.critic_loss)[-50:-1])
+
+
+@pytest.mark.parametrize("algo", [SAC, TQC])
+def test_a_controller_resumed_on_auto_ent_coef_takes_the_alpha_it_set_not_the_dual_steps(tmp_path, algo):
+    """SAC / TQC's own dual step moves alpha in each train(); the controller sets it back before the next one."""
+
+    class SaveAtRolloutStart(BaseCallback):
+        def _on_step(self) -> bool:
+            return True
+
+        def _on_rollout_start(self) -> None:
+            if self.num_timesteps == 200:
+                self.model.save(tmp_path / "model.zip")
+
+    kwargs = dict(SMALL, policy_kwargs=dict(net_arch=[32, 32], **({"n_quantiles": 5} if algo is TQC else {})))
+    model = algo("MlpPolicy", "Pendulum-v1", ent_coef="auto", **kwargs)
+    controller = LinearDecayAlpha(gamma_decay=0.02, epoch_length=50, variance_source="reward", initial_alpha=0.2)
+    model.learn(300, callback=CallbackList([controller, SaveAtRolloutStart()]))
+
+    loaded = algo.load(tmp_path / "model.zip", env=model.get_env())
+    saved = loaded.alpha_controller_state
+    assert saved["alpha"] == pytest.approx(0.2 - 3 * 0.02)  # epochs at 100, 150, 200
+    assert loaded.log_ent_coef.exp().item() != pytest.approx(saved["alpha"])  # the dual steps after the last one
+    resumed = LinearDecayAlpha(gamma_decay=0.02, epoch_length=50, variance_source="reward", initial_alpha=0.2)
+    resumed.init_callback(loaded)
+    assert resumed.state["alpha"] == saved["alpha"] and resumed.state["epoch"] == 3
+    assert loaded.log_ent_coef.exp().item() == pytest.approx(saved["alpha"])

@@ -172,9 +172,12 @@ class AlphaController(BaseCallback, ABC):
         the predicted return variance over the predicted second moment); ``"absolute"``: ``V`` in the
         signal's units, as the paper prints it
     :param window: ``n`` of eq. 21: how many recent values of the signal ``V`` is computed over
-    :param epoch_length: An epoch is this many env steps (int), or ``"episode"``: each episode end
+    :param epoch_length: An epoch is this many env steps (int; on average, when rollouts of several
+        steps do not end on its boundaries), or ``"episode"``: each episode's end, in any of the envs.
+        Alpha is adjusted at the end of a rollout, once per epoch that ended in it.
     :param initial_alpha: alpha at the start of training; None: the model's current alpha.
-        A model that carries the state of a controller of the same kind resumes instead.
+        A model that carries the state of a controller of the same kind (and, for the rules that
+        read ``V``, the same ``variance_source`` and ``variance_scale``) resumes instead.
     :param alpha_min: Lower clamp of alpha
     :param alpha_max: Upper clamp of alpha
     :param v_low: Lower bound of the target variance band
@@ -310,10 +313,11 @@ class AlphaController(BaseCallback, ABC):
         if not self.collects and self.uses_variance:
             self.target.update_signal(self.variance_source, 0)  # raises, naming the sources the model has
         saved = self.target.controller_state
-        if isinstance(saved, Mapping) and saved.get("kind") == type(self).__name__:
-            # Resume: alpha is the model's; epoch, counters, reference and signal window continue
+        if isinstance(saved, Mapping) and saved.get("kind") == type(self).__name__ and self._reads_as(saved):
+            # Resume: alpha, epoch, counters, reference and signal window continue (alpha is the state's: on
+            # SAC / TQC with ent_coef="auto" the model's moved with the dual steps of the last train())
             self.state = ControllerState.from_saved(saved, self.window)
-            alpha = self.target.alpha
+            alpha = self.state.alpha if self.state.alpha is not None else self.target.alpha
         else:
             self.state = ControllerState.fresh(type(self).__name__, self.window)
             alpha = self.initial_alpha if self.initial_alpha is not None else self.target.alpha
@@ -328,6 +332,27 @@ class AlphaController(BaseCallback, ABC):
             self.state.alpha0 = self.state.alpha
         self.target.set_alpha(self.state.alpha)
         self.target.controller_state = self.state
+
+    def _reads_as(self, saved: Mapping[str, Any]) -> bool:
+        """
+        Whether a saved state of this kind measured ``V`` as this controller does (the same
+        ``variance_source`` and ``variance_scale``, where the state records them): if not, its signal
+        window and reference mean something else, and this controller starts afresh, with a warning.
+        """
+        config = saved.get("config") or {}
+        differs = {
+            name: config[name]
+            for name in ("variance_source", "variance_scale")
+            if self.uses_variance and name in config and config[name] != getattr(self, name)
+        }
+        if differs:
+            mine = {name: getattr(self, name) for name in differs}
+            warnings.warn(
+                f"the model's {type(self).__name__} state was saved with {differs}, this controller has {mine}: "
+                "its signal window and reference of V do not apply, so it starts afresh",
+                stacklevel=2,
+            )
+        return not differs
 
     def _on_rollout_start(self) -> None:
         # Collect right after train(), not before the next one: SB3 SAC / TQC keep only its last critic
@@ -346,9 +371,9 @@ class AlphaController(BaseCallback, ABC):
         # Right before train() (the updates since the last one were collected at this rollout's start): end
         # the epoch if one is due (epochs start with learning)
         if self._in_warmup():
-            self._start_epoch()  # the clock restarts until learning starts
-        elif self._epoch_due() and (len(self.state.signal) >= 2 or not self.uses_variance):
-            self._end_epoch()  # a rule that reads V waits for a signal to measure it on
+            self.state.epoch_start, self.state.episodes = self.model.num_timesteps, 0  # the clock restarts
+        elif (due := self._epochs_due()) and (len(self.state.signal) >= 2 or not self.uses_variance):
+            self._end_epochs(due)  # a rule that reads V waits for a signal to measure it on
         # Set alpha before every train(), an epoch's or not: SAC / TQC may run their own dual step
         self.target.set_alpha(self.state.alpha)
 
@@ -366,29 +391,38 @@ class AlphaController(BaseCallback, ABC):
         """Before the first ``train()``: this rollout end is the last one that only collects."""
         return not self.adjust_during_warmup and self.model.num_timesteps <= self.target.learning_starts
 
-    def _epoch_due(self) -> bool:
+    def _epochs_due(self) -> int:
+        """
+        The epochs ended since the last adjustment: the episodes ended, every env's (``"episode"``), or
+        the whole ``epoch_length`` spans of env steps since ``epoch_start``. A rollout of several steps
+        (``n_envs > 1``, ``train_freq > 1``) can end more than one.
+        """
         if self.epoch_length == "episode":
-            return self.state.episodes > 0
-        return self.model.num_timesteps - self.state.epoch_start >= self.epoch_length
+            return self.state.episodes
+        return (self.model.num_timesteps - self.state.epoch_start) // self.epoch_length  # type: ignore[operator]
 
-    def _start_epoch(self) -> None:
-        self.state.epoch_start = self.model.num_timesteps
-        self.state.episodes = 0
-
-    def _end_epoch(self) -> None:
-        """Measure ``V`` of the window; step alpha by the rule, or measure the reference of ``V`` (its first epoch)."""
+    def _end_epochs(self, n_epochs: int) -> None:
+        """
+        Measure ``V`` of the window once; step alpha by the rule once per epoch ended, or measure the
+        reference of ``V`` (the first epoch). The clock moves on by whole epochs, so that epochs keep
+        ``epoch_length`` env steps on average when a rollout does not end on an epoch's boundary.
+        """
         raw = window_variance(self.variance_source, self.state.signal) if self.state.signal else math.nan
-        self._start_epoch()
+        if self.epoch_length == "episode":
+            self.state.episodes = 0
+        else:
+            self.state.epoch_start += n_epochs * self.epoch_length  # type: ignore[operator]
         if self.uses_variance and self.variance_scale in ("relative", "peak"):
             if self.variance_scale == "relative" and self.state.reference is None:
                 # The reference epoch: measure V_0, leave alpha as it is
                 self.state.reference = max(raw, 1e-12)
                 self.logger.record("adapt/variance_reference", self.state.reference)
-                return
+                n_epochs -= 1
             if self.variance_scale == "peak":
                 self.state.reference = max(raw, self.state.reference or 1e-12)
                 self.logger.record("adapt/variance_reference", self.state.reference)
-        self._adjust(raw, self.scaled(raw))
+        for _ in range(n_epochs):
+            self._adjust(raw, self.scaled(raw))
 
     def scaled(self, raw: float) -> float:
         """``V`` (``raw``, in the signal's units) on the scale of ``variance_scale`` (relative, peak: reference set)."""
