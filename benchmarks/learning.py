@@ -318,9 +318,11 @@ PROTOCOLS: dict[str, Protocol] = {
         },
     ),
     # Issue 26, item 1. Cost, from the first runs' traces: 54 ms of CPU per rollout step of 6 envs, evaluations
-    # included (the issue measured 78 on a slow day), 83 334 steps: ~1.3 CPU hours a run, ~10 for the protocol (8 runs)
+    # included (the issue measured 78 on a slow day), 83 334 steps: ~1.3 CPU hours a run, ~10 for the protocol (8 runs);
+    # the 8 runs took 0.96-1.23 CPU hours each (docs/results/paper.md)
     "paper-humanoid": Protocol(**PAPER_HUMANOID, rows=PAPER_ROWS),
-    # Issue 26, item 2. Cost: 47 ms per rollout step of 6 envs, 166 667 steps: ~2.2 CPU hours a run, ~17.4 in all
+    # Issue 26, item 2. Cost: 47 ms per rollout step of 6 envs, 166 667 steps: ~2.2 CPU hours a run, ~17.4 in all;
+    # the first 4 runs took 1.53-1.79 CPU hours each (~35 ms per rollout step)
     "paper-swimmer": Protocol(**PAPER_SWIMMER, rows=PAPER_ROWS),
     # Issue 26, item 5: the linear adaptive rule next to paper-humanoid's and paper-swimmer's rows (~1.3 and ~2 CPU
     # hours a run), and SAC's 2 x 256 ReLU nets next to humanoid's class defaults (they decide DSAC's default nets)
