@@ -939,14 +939,25 @@ def controller_defaults() -> dict[str, Any]:
     return {name: p.default for name, p in inspect.signature(AlphaController.__init__).parameters.items()}
 
 
+def row_controller(protocol: str, row: str) -> dict[str, Any]:
+    """
+    The clamps and band of a row's controller: its ``alpha_controller`` arguments (a row that sets one, as
+    ``dsac-tuned`` or ``exp-adaptive-alpha-min-0.01``) over the defaults, which the Table 2 preset's YAML
+    controller keeps.
+    """
+    overrides = PROTOCOLS[protocol].rows[row].params.get("alpha_controller")
+    arguments = {**controller_defaults(), **(overrides if isinstance(overrides, dict) else {})}
+    return {name: float(arguments[name]) for name in ("alpha_min", "alpha_max", "v_low", "v_high")}
+
+
 def trace_table(folder: Path, protocol: str) -> str:
     """
     Per seed of the rows driven by an alpha controller: alpha at the budgets, the epochs whose ``V`` was in the
     band, the epochs after :data:`ADAPT_CHECK_FROM` steps with alpha at a clamp, and the last step alpha moved.
     """
     spec = PROTOCOLS[protocol]
-    defaults = controller_defaults()
-    alpha_min, alpha_max = defaults["alpha_min"], defaults["alpha_max"]
+    clamps: dict[tuple[float, float], None] = {}  # the rows' (alpha_min, alpha_max), in order
+    gaps: list[np.ndarray] = []
     lines = [
         "| row | seed | alpha at " + " / ".join(f"{b:,}" for b in spec.budgets) + " | epochs | V in the band: all epochs"
         f" / after {ADAPT_CHECK_FROM:,} | epochs after {ADAPT_CHECK_FROM:,} with alpha at a clamp | alpha last moved at |",
@@ -961,6 +972,10 @@ def trace_table(folder: Path, protocol: str) -> str:
             alphas = np.array([r["alpha"] for r in records])
             in_band = np.array([r["in_band"] for r in records])
             late = steps > ADAPT_CHECK_FROM
+            bounds = row_controller(source, row)
+            alpha_min, alpha_max = bounds["alpha_min"], bounds["alpha_max"]
+            clamps[alpha_min, alpha_max] = None
+            gaps.append(np.diff(steps))
             clamped = (alphas <= alpha_min * (1 + 1e-6)) | (alphas >= alpha_max * (1 - 1e-6))
             moved = np.flatnonzero(np.abs(np.diff(np.log(alphas))) > 1e-6)
             at = [f"{alphas[min(np.searchsorted(steps, b), len(steps) - 1)]:.3g}" for b in spec.budgets]
@@ -973,10 +988,16 @@ def trace_table(folder: Path, protocol: str) -> str:
             lines.append("| " + " | ".join(cells) + " |")
     if len(lines) == 2:
         return ""
+    spacing = int(float(f"{np.median(np.concatenate(gaps)):.2g}")) if sum(len(g) for g in gaps) else 0
+    if len(clamps) == 1:
+        ((low, high),) = clamps
+        clamp_text = f"alpha_min = {low:g} or alpha_max = {high:g}"
+    else:
+        clamp_text = "the row's alpha_min or alpha_max (" + ", ".join(f"{low:g} / {high:g}" for low, high in clamps) + ")"
     lines += [
         "",
-        f"One record per {spec.eval_freq // 25:,} env steps or so (grid_point's trace, about one per controller epoch);"
-        f" a clamp is alpha_min = {alpha_min:g} or alpha_max = {alpha_max:g}.",
+        f"One record per {spacing:,} env steps or so (the median spacing of grid_point's trace, about one per"
+        f" controller epoch); a clamp is {clamp_text}.",
     ]
     return "\n".join(lines)
 
@@ -1000,6 +1021,7 @@ def plot_traces(folder: Path, protocol: str, path: Path) -> bool:
     fig, axes = plt.subplots(2 if with_v else 1, 1, figsize=(10, 7 if with_v else 4), sharex=True, squeeze=False)
     colours = dict(zip(dict.fromkeys(row for _, row, *_ in runs), plt.get_cmap("tab10").colors, strict=False))
     labelled: set[str] = set()
+    bands: dict[tuple[float, float], list[str]] = {}  # the band of each row that logs V: the rows' labels
     for source, row, _seed, records in runs:
         label = None if row in labelled else row_label(protocol, source, row)
         labelled.add(row)
@@ -1009,15 +1031,18 @@ def plot_traces(folder: Path, protocol: str, path: Path) -> bool:
         if with_v and v_records:
             v_steps, v = [r["step"] for r in v_records], [r["V"] for r in v_records]
             axes[1, 0].plot(v_steps, v, color=colours[row], lw=1, alpha=0.8, label=label)
+            bounds = row_controller(source, row)
+            if label is not None:
+                bands.setdefault((bounds["v_low"], bounds["v_high"]), []).append(label)
     axes[0, 0].set_yscale("log")
     axes[0, 0].set_ylabel("alpha")
     axes[0, 0].legend(fontsize=8, frameon=False)
     axes[0, 0].set_title(f"{PROTOCOLS[protocol].env}: alpha (and V) of every seed over the run")
     if with_v:
         axes[1, 0].set_yscale("log")
-        defaults = controller_defaults()
-        v_low, v_high = defaults["v_low"], defaults["v_high"]
-        axes[1, 0].axhspan(v_low, v_high, color="grey", alpha=0.15, label=f"band [{v_low:g}, {v_high:g}]")
+        for (v_low, v_high), labels in bands.items():
+            name = f"band [{v_low:.3g}, {v_high:.3g}]" + (f" ({', '.join(labels)})" if len(bands) > 1 else "")
+            axes[1, 0].axhspan(v_low, v_high, color="grey", alpha=0.15, label=name)
         axes[1, 0].set_ylabel("V (critic-loss variance, relative)")
         axes[1, 0].legend(fontsize=8, frameon=False)
     axes[-1, 0].set_xlabel("env steps")

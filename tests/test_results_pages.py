@@ -94,6 +94,22 @@ def test_the_trace_table_says_when_the_controller_settled_at_its_clamp(archive):
     assert line == "| exp-adaptive | 0 | 0.0001 / 0.0001 / 0.0001 | 500 | 0% / 0% | 100% | 11,000 |"
     assert learning.plot_traces(None, "paper-humanoid", archive_png := learning.ARCHIVE / "alpha.png")
     assert archive_png.stat().st_size > 10_000
+    assert table.splitlines()[-1] == (
+        "One record per 1,000 env steps or so (the median spacing of grid_point's trace, about one per controller"
+        " epoch); a clamp is alpha_min = 0.0001 or alpha_max = 1."
+    )
+
+
+def test_the_trace_table_counts_a_clamp_at_the_rows_own_alpha_min(archive, monkeypatch):
+    # controller-pendulum's exp-adaptive-alpha-min-0.01 row: alpha pinned at its floor, 0.01, from the first record
+    # (its budget, 10 000 steps, ends before ADAPT_CHECK_FROM: here the clamp column counts from step 0)
+    monkeypatch.setattr(learning, "ADAPT_CHECK_FROM", 0)
+    steps = list(range(1000, 10_001, 1000))
+    trace = [dict(step=s, cpu_seconds=s / 100, alpha=0.01, epoch=i + 1, V=0.9, in_band=False) for i, s in enumerate(steps)]
+    archive("controller-pendulum", "exp-adaptive-alpha-min-0.01", 0, [-150.0] * 10, trace)
+    line = next(line for line in learning.trace_table(None, "controller-pendulum").splitlines() if "| 0 |" in line)
+    assert line.split(" | ")[5] == "100%"  # at 1e-4, the default floor, it would read 0%
+    assert learning.row_controller("controller-pendulum", "exp-adaptive-alpha-min-0.01")["alpha_min"] == 0.01
 
 
 def test_a_page_is_written_from_the_archive_alone_and_reads_the_same_on_a_rerun(archive, tmp_path):
