@@ -110,6 +110,17 @@ def test_the_wrapper_works_without_the_start_up_hook_and_plain_rl_zoo3_still_wor
     assert (tmp_path / "logs" / "sac" / "Pendulum-v1_1" / "Pendulum-v1.zip").is_file()
 
 
+@pytest.mark.parametrize("switch", [None, "", "0"])
+def test_the_start_up_hook_registers_dsac_after_a_find_spec_lookup_of_rl_zoo3(tmp_path, switch):
+    """``importlib.util.find_spec("rl_zoo3")`` (an "is it installed?" check) must not use the hook up."""
+    code = (
+        "import importlib.util, _sb3_dsac_zoo_hook; assert importlib.util.find_spec('rl_zoo3') is not None; "
+        "import rl_zoo3.utils as zoo; print('dsac' in zoo.ALGOS)"
+    )
+    extra = {} if switch is None else {"SB3_DSAC_NO_ZOO_REGISTRATION": switch}
+    assert run(["-c", code], tmp_path, extra).stdout.split() == ["True"]
+
+
 def optimize(tmp_path: Path, storage: str, study: str, n_trials: int, log_path: str) -> list[str]:
     return [
         "-m", "rl_zoo3.train", "--algo", "dsac", "--env", "Pendulum-v1", "-n", "400", "-f", "logs",
