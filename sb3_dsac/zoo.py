@@ -88,10 +88,11 @@ class ZooDSAC(DSAC):
     controller's settings that ``alpha_controller`` does not give (signal, scale, window, epoch,
     initial alpha, clamps; and its rule's own arguments when the kind is the same) carry over, so a
     sampled ``beta`` and band tune the YAML's controller. The YAML controller is dropped, with a warning.
+    The carried-over settings are saved with the model, so a later ``learn()`` (of this model or of one
+    loaded from its file) drives alpha with the same controller.
     """
 
     def learn(self, total_timesteps: int, callback: MaybeCallback = None, *args: Any, **kwargs: Any) -> "ZooDSAC":
-        self._inherited_controller_config: dict[str, Any] = {}
         if self.alpha_controller is not None:
             replaced: list[AlphaController] = []
             callback = _without_controllers(callback, replaced)
@@ -110,11 +111,8 @@ class ZooDSAC(DSAC):
     def _make_alpha_controller(self) -> AlphaController | None:
         if self.alpha_controller is None:
             return None
-        inherited = getattr(self, "_inherited_controller_config", {})
+        inherited = getattr(self, "_inherited_controller_config", {})  # none in files saved before it was kept
         return make_alpha_controller({**inherited, **self.alpha_controller})
-
-    def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_inherited_controller_config"]
 
 
 def _without_controllers(callback: Any, removed: list[AlphaController]) -> Any:

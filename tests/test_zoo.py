@@ -4,6 +4,7 @@ import argparse
 import os
 import subprocess
 import sys
+import warnings
 import zipfile
 from pathlib import Path
 
@@ -232,7 +233,7 @@ def test_every_yaml_entry_builds_a_model(tmp_path, env_id):
         model.env.close()
 
 
-def test_a_sampled_controller_replaces_the_yaml_controller_and_keeps_its_settings():
+def test_a_sampled_controller_replaces_the_yaml_controller_and_keeps_its_settings(tmp_path):
     # As in an Optuna trial: rl-zoo3 rebuilds the YAML callback with fixed arguments, and the
     # sampled ones arrive as alpha_controller
     from stable_baselines3.common.callbacks import CallbackList
@@ -254,4 +255,14 @@ def test_a_sampled_controller_replaces_the_yaml_controller_and_keeps_its_setting
         alpha_max=1.0, v_low=0.1, v_high=2.0, adjust_during_warmup=False, clamp_warning_epochs=10, beta=0.3,
     )  # fmt: skip
     assert model.alpha_controller == sampled  # the saved argument is the trial's sample
+    # A later learn(), of the model or of its file, drives alpha with the same controller: no fresh start on
+    # another signal (its warning would be an error here)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        model.learn(100, reset_num_timesteps=False)
+        assert model.alpha_controller_state["config"] == state["config"] and model.alpha_controller_state["epoch"] == 4
+        model.save(tmp_path / "model.zip")
+        loaded = ZooDSAC.load(tmp_path / "model.zip", env=model.get_env())
+        loaded.learn(50, reset_num_timesteps=False)
+    assert loaded.alpha_controller_state["config"] == state["config"] and loaded.alpha_controller_state["epoch"] == 5
     assert not hasattr(yaml_callback, "model") or yaml_callback.model is None  # never started
