@@ -1031,8 +1031,8 @@ def plot_traces(folder: Path, protocol: str, path: Path) -> bool:
         if with_v and v_records:
             v_steps, v = [r["step"] for r in v_records], [r["V"] for r in v_records]
             axes[1, 0].plot(v_steps, v, color=colours[row], lw=1, alpha=0.8, label=label)
-            bounds = row_controller(source, row)
-            if label is not None:
+            if label is not None:  # once per row
+                bounds = row_controller(source, row)
                 bands.setdefault((bounds["v_low"], bounds["v_high"]), []).append(label)
     axes[0, 0].set_yscale("log")
     axes[0, 0].set_ylabel("alpha")

@@ -421,8 +421,9 @@ class AlphaController(BaseCallback, ABC):
             if self.variance_scale == "peak":
                 self.state.reference = max(raw, self.state.reference or 1e-12)
                 self.logger.record("adapt/variance_reference", self.state.reference)
+        variance = self.scaled(raw)  # one V for every epoch this rollout ended
         for _ in range(n_epochs):
-            self._adjust(raw, self.scaled(raw))
+            self._adjust(raw, variance)
 
     def scaled(self, raw: float) -> float:
         """``V`` (``raw``, in the signal's units) on the scale of ``variance_scale`` (relative, peak: reference set)."""
