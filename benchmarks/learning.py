@@ -722,8 +722,8 @@ def report(folder: Path, protocol: str, output: Path) -> str:
     window, first_of_window = spec.final_window, spec.final_window_start
     columns = [f"{b:,} steps" for b in spec.budgets]
     columns += [f"mean of {first_of_window:,}-{spec.n_timesteps:,}"] if window > 1 else []
-    header = "| row | what it changes | " + " | ".join(columns) + " | seeds done |"
-    lines += [header, "|" + "---|" * (len(columns) + 3)]
+    header = "| row | what it changes | " + " | ".join(columns) + " | seeds done | commit |"
+    lines += [header, "|" + "---|" * (len(columns) + 4)]
     for source, row, line in table_rows(protocol):
         cells, done = [], 0
         per_column = [scores_at(folder, source, row, budget) for budget in spec.budgets]
@@ -732,8 +732,15 @@ def report(folder: Path, protocol: str, output: Path) -> str:
             done = max(done, len(scores))
             cells.append(iqm_cell(scores))
         if done:
-            lines.append(f"| {row_label(protocol, source, row)} | {line.note} | " + " | ".join(cells) + f" | {done} |")
-    lines += ["", "Each cell: IQM of the seeds' deterministic evaluation return [95 % stratified-bootstrap CI] (rliable)."]
+            commits = commits_cell(folder, source, row)
+            lines.append(
+                f"| {row_label(protocol, source, row)} | {line.note} | " + " | ".join(cells) + f" | {done} | {commits} |"
+            )
+    lines += [
+        "",
+        "Each cell: IQM of the seeds' deterministic evaluation return [95 % stratified-bootstrap CI] (rliable)."
+        " The commit is the one the row's runs ran on (`git worktree add --detach <dir> <commit>` reruns them there).",
+    ]
     if window > 1:
         lines.append(
             f"The last column scores each seed by its mean over the last {window} evaluations ({first_of_window:,} to "
@@ -753,6 +760,31 @@ def report(folder: Path, protocol: str, output: Path) -> str:
     if plot_traces(folder, protocol, output / f"learning_{protocol}_alpha.png"):
         lines += ["", f"![{protocol}: alpha and V](learning_{protocol}_alpha.png)"]
     return "\n".join(lines) + "\n"
+
+
+def commits_cell(folder: Path | None, protocol: str, row: str) -> str:
+    """
+    The commits a row's finished runs ran on: ``d31bace``, or ``c519c3d (seed 0), 9fa6652 (seeds 1-6)`` where
+    they differ; a run finished in ``folder`` but not archived yet ran on "this checkout".
+    """
+    seeds: dict[str, list[int]] = {}
+    for seed in PROTOCOLS[protocol].seeds:
+        if (record := run_record(folder, protocol, row, seed)) is not None:
+            seeds.setdefault(record["commit"] or "this checkout", []).append(seed)
+    if len(seeds) == 1:
+        return next(iter(seeds))
+    return ", ".join(f"{commit} (seed{'s' if len(found) > 1 else ''} {seed_ranges(found)})" for commit, found in seeds.items())
+
+
+def seed_ranges(seeds: list[int]) -> str:
+    """``[0, 1, 2, 4, 6, 7]`` -> ``0-2, 4, 6-7``."""
+    runs: list[list[int]] = []
+    for seed in sorted(seeds):
+        if runs and seed == runs[-1][-1] + 1:
+            runs[-1].append(seed)
+        else:
+            runs.append([seed])
+    return ", ".join(f"{run[0]}-{run[-1]}" if len(run) > 1 else f"{run[0]}" for run in runs)
 
 
 def table_rows(protocol: str) -> list[tuple[str, str, Row]]:

@@ -122,6 +122,20 @@ def test_a_page_is_written_from_the_archive_alone_and_reads_the_same_on_a_rerun(
     assert (tmp_path / "out" / "learning_paper-swimmer.png").is_file()
 
 
+def test_the_table_names_the_commit_of_each_rows_runs(archive):
+    spec = learning.PROTOCOLS["pendulum"]
+    for seed in spec.seeds:
+        archive("pendulum", "sac", seed, [-150.0] * 10)
+        record = json.loads((path := learning.archive_file("pendulum", "sac", seed)).read_text())
+        path.write_text(json.dumps({**record, "commit": "6cd72b6" if seed < 5 or seed == 7 else "7355574"}))
+    archive("pendulum", "dsac", 0, [-140.0] * 10)
+    lines = learning.report(None, "pendulum", learning.ARCHIVE).splitlines()
+    assert next(line for line in lines if line.startswith("| sac |")).endswith(
+        f"| {len(spec.seeds)} | 6cd72b6 (seeds 0-4, 7), 7355574 (seeds 5-6, 8-9) |"
+    )
+    assert next(line for line in lines if line.startswith("| dsac |")).endswith("| 1 | test |")
+
+
 def test_a_resumed_run_keeps_its_cpu_seconds_and_every_training_episode(tmp_path):
     """grid_point's trace continues from the checkpoint: no step counted twice, every episode once."""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
