@@ -646,13 +646,27 @@ def scores_at(folder: Path, protocol: str, row: str, budget: int) -> np.ndarray:
 
 
 def final_scores(folder: Path, protocol: str, row: str) -> np.ndarray:
-    """Each finished seed's mean evaluation return over its last ``final_window`` evaluations."""
-    window = PROTOCOLS[protocol].final_window
+    """
+    Each finished seed's mean evaluation return over the ``final_window`` evaluations at the window's budgets
+    (:func:`at_budget` of ``final_window_start``, ..., ``n_timesteps``). A finished run without one of them
+    (evaluations that stop short of the budget, or with a gap) is an error, not a score over other budgets.
+    """
+    spec = PROTOCOLS[protocol]
+    budgets = range(spec.final_window_start, spec.n_timesteps + 1, spec.eval_freq)
     values = []
-    for seed in PROTOCOLS[protocol].seeds:
+    for seed in spec.seeds:
         run = evaluations(folder, protocol, row, seed)
-        if run is not None:
-            values.append(float(run[1][-window:].mean()))
+        if run is None:
+            continue
+        steps, returns = run
+        indices = [at_budget(steps, budget, spec.eval_freq) for budget in budgets]
+        if None in indices:
+            missing = [f"{budget:,}" for budget, index in zip(budgets, indices, strict=True) if index is None]
+            raise ValueError(
+                f"{protocol} {row} seed {seed}: no evaluation at {', '.join(missing)} steps (its last is at "
+                f"{int(steps[-1]):,}): the final window needs one at each of {', '.join(f'{b:,}' for b in budgets)}"
+            )
+        values.append(float(returns[indices].mean()))
     return np.array(values)
 
 

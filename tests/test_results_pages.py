@@ -136,6 +136,16 @@ def test_the_table_names_the_commit_of_each_rows_runs(archive):
     assert next(line for line in lines if line.startswith("| dsac |")).endswith("| 1 | test |")
 
 
+def test_the_final_window_is_the_evaluations_at_its_budgets(archive):
+    # paper-swimmer: 1 000 000 steps, a window of the evaluations at 950 000, 975 000 and 1 000 000
+    archive("paper-swimmer", "dsac-t", 0, [10.0] * 37 + [30.0, 40.0, 50.0])
+    assert learning.final_scores(None, "paper-swimmer", "dsac-t") == pytest.approx([40.0])
+    # a run archived with its evaluations stopping at 975 000 steps has no window: an error, not the mean of others
+    archive("paper-swimmer", "dsac-t", 1, [10.0] * 39)
+    with pytest.raises(ValueError, match=r"dsac-t seed 1: no evaluation at 1,000,000 steps \(its last is at 975,000\)"):
+        learning.final_scores(None, "paper-swimmer", "dsac-t")
+
+
 def test_a_resumed_run_keeps_its_cpu_seconds_and_every_training_episode(tmp_path):
     """grid_point's trace continues from the checkpoint: no step counted twice, every episode once."""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
