@@ -10,6 +10,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_dsac import DSAC
 from sb3_dsac.callbacks import QBiasCallback, soft_returns
+from sb3_dsac.callbacks.q_bias import q_estimate
 
 TINY = dict(learning_starts=30, batch_size=16, policy_kwargs=dict(net_arch=[16, 16]), seed=0)
 
@@ -60,6 +61,24 @@ def test_q_bias_of_a_known_critic_equals_the_hand_value(silent_logger, truncate)
     np.testing.assert_allclose(biases, expected, atol=1e-6)
     assert model.logger.name_to_value["eval/q_bias"] == pytest.approx(expected.mean())
     assert model.logger.name_to_value["eval/q_bias_std"] == pytest.approx(expected.std())
+
+
+@pytest.mark.parametrize("top_quantiles_to_drop, expected", [(None, 1.0), (1, 3.0)])
+def test_the_quantile_critics_estimate_is_the_value_its_actor_takes(top_quantiles_to_drop, expected):
+    # Critic 0 predicts the quantiles 0, 1, 2 and critic 1 predicts 4, 5, 6 everywhere. The actor takes the twin
+    # minimum of the means (1), or with truncation the mean over the critics (3), as TQC, which the meter reads so
+    model = DSAC(
+        "MlpPolicy", ThreeSteps(), critic_type="quantile", n_quantiles=3, top_quantiles_to_drop=top_quantiles_to_drop, **TINY
+    )
+    last = [m for m in model.critic.q_net.layers if hasattr(m, "weight")][-1]
+    with th.no_grad():
+        last.weight.zero_()
+        last.bias[:, 0, :] = th.tensor([[0.0, 1.0, 2.0], [4.0, 5.0, 6.0]])
+    obs, actions = th.zeros(4, 2), th.zeros(4, 1)
+    np.testing.assert_allclose(q_estimate(model, obs, actions).numpy(), [expected] * 4)
+    with th.no_grad():
+        value = model.returns.policy_value(model.critic(obs, actions), model.risk_measure)
+    np.testing.assert_allclose(value.squeeze(1).numpy(), [expected] * 4)
 
 
 @pytest.mark.parametrize("algo", [DSAC, SAC, TQC])

@@ -16,6 +16,9 @@ import torch as th
 
 from sb3_dsac.common.risk import RiskMeasure
 
+#: The risk-neutral measure: the mean of each critic's distribution
+NEUTRAL = RiskMeasure("neutral")
+
 
 class SoftTDTarget(NamedTuple):
     """
@@ -91,5 +94,9 @@ class ReturnDistribution(ABC):
         return self.risk_value(out, risk).min(dim=1, keepdim=True).values
 
     def q_estimate(self, out: th.Tensor) -> th.Tensor:
-        """The risk-neutral value estimate: the twin minimum of the means, ``(batch,)``."""
-        return self.moments(out)[0].min(dim=1).values
+        """
+        The risk-neutral value estimate, ``(batch,)``: :meth:`policy_value` of the mean (the twin minimum of
+        the means, or what a critic type's actor takes instead, as the truncated quantile critic's mean over
+        the critics).
+        """
+        return self.policy_value(out, NEUTRAL).squeeze(1)

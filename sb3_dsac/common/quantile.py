@@ -4,8 +4,11 @@ The quantile critic (Ma et al. 2020, DSAC; QR-DQN's quantile regression): its fo
 
 The quantile Huber loss (kappa = 1, midpoints ``tau_hat_j = (2j + 1) / 2N``, asymmetric weights
 ``|tau_hat_j - 1{u < 0}|``) is the formula of sb3-contrib's ``quantile_huber_loss`` with
-``sum_over_quantiles=True`` (summed over the online quantiles, averaged over the rest, as QR-DQN
-and Ma et al.). It is not reused as it is: autograd through it keeps a dozen
+``sum_over_quantiles=True``: summed over the online quantiles and averaged over the rest, as QR-DQN.
+sb3-contrib's TQC calls it with ``sum_over_quantiles=False`` and Ma et al.'s code averages over the
+online quantiles too, so this loss, and the logged ``train/critic_loss``, is ``N`` times theirs (25 by
+default); under Adam, which divides the gradient by its own scale, the steps are nearly the same. sb3-contrib's
+function is not reused as it is: autograd through it keeps a dozen
 ``(batch, critics, N, N')`` tensors for the backward pass, which made the quantile update much
 slower than the Gaussian one. :func:`quantile_huber_loss` computes the value and its
 gradient together in one pass over the pairs (:func:`_pairwise_sums`, the gradient is the
