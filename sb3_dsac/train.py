@@ -4,7 +4,11 @@ install or a checkout on ``PYTHONPATH``)::
 
     python -m sb3_dsac.train --algo dsac --env Pendulum-v1        # rl_zoo3.train
     python -m sb3_dsac.enjoy --algo dsac --env Pendulum-v1 -f logs  # rl_zoo3.enjoy
-    python -m sb3_dsac.record_video --algo dsac --env Pendulum-v1 -f logs -n 200
+    python -m sb3_dsac.record_video --algo dsac --env Pendulum-v1 -f logs -n 200  # rl_zoo3.record_video
+
+``record_video`` renders MuJoCo envs headless with ``MUJOCO_GL=egl``; classic-control envs such as
+Pendulum-v1 render with pygame, which the ``zoo`` extra does not install (``pip install
+"gymnasium[classic_control]"``).
 
 Every argument of the rl-zoo3 command works. After ``pip install sb3-dsac[zoo]`` the bare
 ``python -m rl_zoo3.train --algo dsac`` (and ``enjoy``, ``record_video``) work as well.
