@@ -24,10 +24,10 @@ def archive(tmp_path, monkeypatch):
     bootstrap = learning.iqm_with_ci
     monkeypatch.setattr(learning, "iqm_with_ci", lambda scores, reps=5000, seed=0: bootstrap(scores, min(reps, 300), seed))
 
-    def write(protocol, row, seed, returns, trace=None, steps=None):
+    def write(protocol, row, seed, returns, trace=None, steps=None, commit="test"):
         spec = learning.PROTOCOLS[protocol]
         steps = steps if steps is not None else [spec.eval_freq * (i + 1) for i in range(len(returns))]
-        record = dict(protocol=protocol, env=spec.env, row=row, seed=seed, commit="test", timesteps=list(steps))
+        record = dict(protocol=protocol, env=spec.env, row=row, seed=seed, commit=commit, timesteps=list(steps))
         record.update(results=[[float(r)] * 2 for r in returns], ep_lengths=[[1, 1] for _ in returns])
         if trace is not None:
             record["trace"] = trace
@@ -125,9 +125,7 @@ def test_a_page_is_written_from_the_archive_alone_and_reads_the_same_on_a_rerun(
 def test_the_table_names_the_commit_of_each_rows_runs(archive):
     spec = learning.PROTOCOLS["pendulum"]
     for seed in spec.seeds:
-        archive("pendulum", "sac", seed, [-150.0] * 10)
-        record = json.loads((path := learning.archive_file("pendulum", "sac", seed)).read_text())
-        path.write_text(json.dumps({**record, "commit": "6cd72b6" if seed < 5 or seed == 7 else "7355574"}))
+        archive("pendulum", "sac", seed, [-150.0] * 10, commit="6cd72b6" if seed < 5 or seed == 7 else "7355574")
     archive("pendulum", "dsac", 0, [-140.0] * 10)
     lines = learning.report(None, "pendulum", learning.ARCHIVE).splitlines()
     assert next(line for line in lines if line.startswith("| sac |")).endswith(
