@@ -232,7 +232,9 @@ def test_gaussian_closed_forms_match_the_quantile_limit(spec):
     risk = RiskMeasure.parse(spec)
     gaussian = th.tensor([2.0, math.log(math.expm1(3.0))])  # (mu, softplus^-1 sigma) as the critic outputs them
     closed = GaussianReturns().risk_value(gaussian, risk).item()
-    assert QuantileReturns().risk_value(quantiles.float(), risk).item() == pytest.approx(closed, abs=0.01)
+    for dtype in (th.float32, th.float64):  # the weights take the critic output's dtype (a float64 policy's too)
+        value = QuantileReturns().risk_value(quantiles.to(dtype), risk)
+        assert value.dtype == dtype and value.item() == pytest.approx(closed, abs=0.01)
 
 
 @pytest.mark.parametrize("spec", ["risky", "cvar_0", "cvar_1.5", "cvar_x", "wang_", "mean_std_nan", "CVaR_0.1"])

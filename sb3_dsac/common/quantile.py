@@ -195,7 +195,7 @@ class QuantileReturns(ReturnDistribution):
         if risk.kind == "mean_std":
             mean, std = self.moments(out)
             return mean + risk.std_coefficient * std
-        return out @ risk.quantile_weights(out.shape[-1]).to(out.device)
+        return out @ risk.quantile_weights(out.shape[-1]).to(out)
 
     def policy_value(self, out: th.Tensor, risk: RiskMeasure) -> th.Tensor:
         if self.top_quantiles_to_drop is not None:
