@@ -65,6 +65,14 @@ Humanoid-v4:
 Humanoid-v5:
   <<: *paper-table-2
   target_entropy: reference
+# Measured on Swimmer-v4 (benchmarks/learning.py protocol paper-swimmer, 1 000 000 steps, seeds 0-3;
+# docs/results/paper.md): this entry as shipped is the exp-adaptive row, and it did not beat the
+# DSAC-T baseline (`-params callback:None`, the dsac-t row): final-window IQM 33 [27, 47] against
+# 45 [39, 47], inconclusive (intervals overlap), P(a seed beats a baseline seed) 0.25. Its controller
+# held alpha at alpha_min from about 30 000 steps on, until V fell below the band late in two seeds
+# (626 000 and 921 000 steps). Neither row is near the paper's Figure 3 (about 150 and 75 at 1.5e6
+# steps); the Table 2 gamma is 0.99, where rl-zoo3's SAC and TQC Swimmer presets take 0.999. The
+# entry stays the paper's.
 Swimmer-v4: *paper-table-2
 Swimmer-v5: *paper-table-2
 
