@@ -115,6 +115,18 @@ def test_train_logs_the_sb3_keys(silent_logger):
     assert model.update_stats.return_variance[-1] > 0
 
 
+def test_train_with_no_gradient_steps_changes_nothing(silent_logger):
+    # SB3's learn() never calls train(0), a user may (SB3 SAC takes it): no step, no statistics, no error
+    model = small_dsac()
+    model.set_logger(silent_logger)
+    fill_constant_buffer(model, reward=0.5, done=False)
+    actor, critic, alpha = params_of(model.actor), params_of(model.critic), model.ent_coef_value
+    model.train(gradient_steps=0, batch_size=32)
+    assert not changed(actor, model.actor) and not changed(critic, model.critic) and model.ent_coef_value == alpha
+    assert model._n_updates == 0 and len(model.update_stats.critic_loss) == 0
+    assert model.logger.name_to_value["train/n_updates"] == 0
+
+
 def test_set_ent_coef_fixes_alpha_and_stops_the_dual_update(silent_logger):
     model = small_dsac(policy_delay=1)
     model.set_logger(silent_logger)

@@ -519,6 +519,9 @@ class DSAC(OffPolicyAlgorithm):
                 actor_stats.append(actor_stat)
                 self._update_target()
 
+        if not critic_stats:  # train(0), which SB3 SAC also allows: nothing was updated
+            self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+            return
         self._record_stats(
             th.stack([th.stack(stats) for stats in critic_stats]).cpu().numpy(),
             th.stack([th.stack(stats) for stats in actor_stats]).cpu().numpy() if actor_stats else None,
