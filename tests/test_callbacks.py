@@ -491,6 +491,30 @@ def test_every_epoch_ends_once_with_rollouts_of_several_steps(n_envs, train_freq
     assert model.ent_coef_value == pytest.approx(0.5 - 0.01 * epochs)
 
 
+def test_epochs_without_a_signal_pass_instead_of_ending_together_later():
+    # adjust_during_warmup with a rule that reads the critic's V: the warm-up epochs (20, ..., 100) have no
+    # update to measure V on. They pass; the reference is the epoch ending at 120 and 140-200 adjust once each
+    model = DSAC("MlpPolicy", "Pendulum-v1", **dict(SMALL, learning_starts=100))
+    controller = ExponentialAdaptiveAlpha(beta=1.0, variance_source="return", window=100, epoch_length=20,
+                                          initial_alpha=0.2, adjust_during_warmup=True)  # fmt: skip
+    model.learn(200, callback=controller)
+    assert controller.state["epoch"] == 4  # 9 before: the five held-back epochs ended at step 103, four at V = 1
+    # V_0 is the mean predicted variance of the 19 updates before 120 (after steps 101-119)
+    assert controller.state["reference"] == pytest.approx(np.mean(list(model.update_stats.return_variance)[:19]))
+
+
+def test_the_reference_rollout_leaves_alpha_whatever_the_epochs_it_ends():
+    from stable_baselines3.common.env_util import make_vec_env
+
+    # Three envs whose episodes end together at 600 steps: three epochs in one rollout, the first of them the
+    # relative scale's reference. V / V_0 = 1 there by construction, so none of them steps alpha
+    model = DSAC("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=3, seed=0), **dict(SMALL, learning_starts=10))
+    controller = ExponentialAdaptiveAlpha(beta=1.0, epoch_length="episode", initial_alpha=0.2)
+    model.learn(603, callback=controller)
+    assert controller.state["reference"] is not None and controller.state["epoch"] == 0
+    assert model.ent_coef_value == pytest.approx(0.2)  # 0.074 before: two steps down at V = 1
+
+
 def test_a_saved_state_that_measured_v_otherwise_starts_a_fresh_controller(tmp_path):
     model = DSAC("MlpPolicy", "Pendulum-v1", **SMALL)
     kwargs = dict(beta=0.5, epoch_length=50, window=50, initial_alpha=0.3)

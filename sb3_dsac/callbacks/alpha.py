@@ -372,8 +372,11 @@ class AlphaController(BaseCallback, ABC):
         # the epoch if one is due (epochs start with learning)
         if self._in_warmup():
             self.state.epoch_start, self.state.episodes = self.model.num_timesteps, 0  # the clock restarts
-        elif (due := self._epochs_due()) and (len(self.state.signal) >= 2 or not self.uses_variance):
-            self._end_epochs(due)  # a rule that reads V waits for a signal to measure it on
+        elif due := self._epochs_due():
+            if len(self.state.signal) >= 2 or not self.uses_variance:
+                self._end_epochs(due)
+            else:  # a rule that reads V has no update to measure it on yet (adjust_during_warmup): the epochs pass
+                self._move_clock(due)
         # Set alpha before every train(), an epoch's or not: SAC / TQC may run their own dual step
         self.target.set_alpha(self.state.alpha)
 
@@ -404,26 +407,32 @@ class AlphaController(BaseCallback, ABC):
     def _end_epochs(self, n_epochs: int) -> None:
         """
         Measure ``V`` of the window once; step alpha by the rule once per epoch ended, or measure the
-        reference of ``V`` (the first epoch). The clock moves on by whole epochs, so that epochs keep
-        ``epoch_length`` env steps on average when a rollout does not end on an epoch's boundary.
+        reference of ``V`` (the first rollout end that ends epochs, which leaves alpha as it is). The clock
+        moves on by whole epochs, so that epochs keep ``epoch_length`` env steps on average when a rollout
+        does not end on an epoch's boundary.
         """
         raw = window_variance(self.variance_source, self.state.signal) if self.state.signal else math.nan
-        if self.epoch_length == "episode":
-            self.state.episodes = 0
-        else:
-            self.state.epoch_start += n_epochs * self.epoch_length  # type: ignore[operator]
+        self._move_clock(n_epochs)
         if self.uses_variance and self.variance_scale in ("relative", "peak"):
             if self.variance_scale == "relative" and self.state.reference is None:
-                # The reference epoch: measure V_0, leave alpha as it is
+                # The reference epoch: measure V_0, leave alpha as it is. The epochs that ended with it have
+                # no V of their own (V / V_0 = 1 by construction): they leave it too
                 self.state.reference = max(raw, 1e-12)
                 self.logger.record("adapt/variance_reference", self.state.reference)
-                n_epochs -= 1
+                return
             if self.variance_scale == "peak":
                 self.state.reference = max(raw, self.state.reference or 1e-12)
                 self.logger.record("adapt/variance_reference", self.state.reference)
         variance = self.scaled(raw)  # one V for every epoch this rollout ended
         for _ in range(n_epochs):
             self._adjust(raw, variance)
+
+    def _move_clock(self, n_epochs: int) -> None:
+        """Start the next epoch: ``n_epochs`` whole epochs after the last one's start, or count episodes afresh."""
+        if self.epoch_length == "episode":
+            self.state.episodes = 0
+        else:
+            self.state.epoch_start += n_epochs * self.epoch_length  # type: ignore[operator]
 
     def scaled(self, raw: float) -> float:
         """``V`` (``raw``, in the signal's units) on the scale of ``variance_scale`` (relative, peak: reference set)."""
