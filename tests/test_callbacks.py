@@ -145,7 +145,7 @@ def policy_entropy(model: DSAC) -> float:
 
 def test_a_controller_that_drives_alpha_high_gives_more_entropy_than_one_that_drives_it_low():
     entropies = {}
-    for name, band in {"high": dict(v_low=1e3, v_high=1e4), "low": dict(v_low=-2.0, v_high=-1.0)}.items():
+    for name, band in {"high": dict(v_low=1e3, v_high=1e4), "low": dict(v_low=0.0, v_high=1e-9)}.items():
         model = DSAC("MlpPolicy", "Pendulum-v1", learning_rate=1e-3, **SMALL)
         controller = MultiplicativeAlpha(beta_decay=0.5, beta_inc=2.0, epoch_length=50, initial_alpha=0.1, alpha_min=1e-4,
                                          variance_scale="absolute", **band)  # fmt: skip
@@ -384,6 +384,10 @@ BAD_PARAMETERS = [
     (LinearDecayAlpha, dict(gamma_decay=-0.1), "gamma_decay must be a finite float >= 0"),
     (ExponentialDecayAlpha, dict(decay_rate=-1.0), "decay_rate must be a finite float >= 0"),
     (LinearDecayAlpha, dict(initial_alpha=-1.0), "initial_alpha must be a finite float > 0"),
+    (LinearDecayAlpha, dict(initial_alpha=5.0), r"initial_alpha must be in \[alpha_min, alpha_max\] = \[0.0001, 1.0\]"),
+    (ExponentialAdaptiveAlpha, dict(initial_alpha=1e-5), r"initial_alpha must be in \[alpha_min, alpha_max\]"),
+    (LinearAdaptiveAlpha, dict(v_low=-0.1), r"v_low must be >= 0 \(V is a variance\)"),
+    (MultiplicativeAlpha, dict(variance_scale="peak", v_low=1.0, v_high=2.0), "v_low must be < 1 with variance_scale='peak'"),
     (
         LinearAdaptiveAlpha,
         dict(variance_scale="log"),

@@ -231,8 +231,16 @@ class AlphaController(BaseCallback, ABC):
             raise ValueError(f"alpha_min must be <= alpha_max, got alpha_min={alpha_min!r} > alpha_max={alpha_max!r}")
         if initial_alpha is not None:
             check_positive("initial_alpha", initial_alpha)
+            if not alpha_min <= initial_alpha <= alpha_max:
+                raise ValueError(
+                    f"initial_alpha must be in [alpha_min, alpha_max] = [{alpha_min!r}, {alpha_max!r}], got {initial_alpha!r}"
+                )
         if not (is_finite_number(v_low) and is_finite_number(v_high)) or v_low >= v_high:
             raise ValueError(f"v_low must be < v_high (both finite), got v_low={v_low!r}, v_high={v_high!r}")
+        if v_low < 0:
+            raise ValueError(f"v_low must be >= 0 (V is a variance), got {v_low!r}")
+        if variance_scale in ("peak", "mean_square") and v_low >= 1:
+            raise ValueError(f"v_low must be < 1 with variance_scale={variance_scale!r} (V <= 1 there), got {v_low!r}")
         if not isinstance(adjust_during_warmup, bool):
             raise ValueError(f"adjust_during_warmup must be True or False, got {adjust_during_warmup!r}")
         if not is_positive_int(clamp_warning_epochs):
