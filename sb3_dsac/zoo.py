@@ -24,7 +24,7 @@ from typing import Any
 from stable_baselines3.common.callbacks import CallbackList
 from stable_baselines3.common.type_aliases import MaybeCallback
 
-from sb3_dsac.callbacks import BASE_PARAMS, CONTROLLERS, AlphaController, make_alpha_controller
+from sb3_dsac.callbacks import BASE_PARAMS, CONTROLLERS, AlphaController
 from sb3_dsac.dsac.dsac import DSAC
 
 #: The Optuna-sampled controllers: the two variance-adaptive rules that use beta and the band.
@@ -89,7 +89,8 @@ class ZooDSAC(DSAC):
     initial alpha, clamps; and its rule's own arguments when the kind is the same) carry over, so a
     sampled ``beta`` and band tune the YAML's controller. The YAML controller is dropped, with a warning.
     The carried-over settings are saved with the model, so a later ``learn()`` (of this model or of one
-    loaded from its file) drives alpha with the same controller.
+    loaded from its file, with this class or with :class:`~sb3_dsac.DSAC`) drives alpha with the same
+    controller.
     """
 
     def learn(self, total_timesteps: int, callback: MaybeCallback = None, *args: Any, **kwargs: Any) -> "ZooDSAC":
@@ -106,13 +107,8 @@ class ZooDSAC(DSAC):
                 self._inherited_controller_config = {
                     k: v for k, v in replaced[0].config.items() if k in BASE_PARAMS or same_kind
                 }
+                self._alpha_controller_callback = self._controller_of_arguments()
         return super().learn(total_timesteps, callback, *args, **kwargs)
-
-    def _make_alpha_controller(self) -> AlphaController | None:
-        if self.alpha_controller is None:
-            return None
-        inherited = getattr(self, "_inherited_controller_config", {})  # none in files saved before it was kept
-        return make_alpha_controller({**inherited, **self.alpha_controller})
 
 
 def _without_controllers(callback: Any, removed: list[AlphaController]) -> Any:

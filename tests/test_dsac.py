@@ -1,6 +1,7 @@
 """DSAC as an SB3 algorithm: the update, its state, saving, vectorised envs, learning."""
 
 import math
+import re
 from collections.abc import Callable
 from pathlib import Path
 
@@ -164,6 +165,39 @@ def test_arguments_given_to_load_are_checked_and_take_effect(tmp_path):
     assert loaded.update_stats.critic_loss.maxlen == 7
     with pytest.raises(ValueError, match="risk must be one of"):
         DSAC.load(tmp_path / "model.zip", risk="bogus")
+
+
+@pytest.mark.parametrize(
+    ("saved", "given", "message"),
+    [
+        (
+            dict(),
+            dict(critic_type="quantile"),
+            "critic_type='quantile', but this model's critic was built with critic_type='gaussian'",
+        ),
+        (dict(critic_type="quantile"), dict(critic_type="gaussian"), "built with critic_type='quantile'"),
+        (
+            dict(critic_type="quantile"),
+            dict(n_quantiles=10),
+            "n_quantiles=10, but this model's critic was built with n_quantiles=25",
+        ),
+    ],
+)
+def test_load_refuses_another_critic_than_the_saved_one(tmp_path, saved, given, message):
+    # The critic is built from the saved policy_kwargs: a loss of another type would train it without an error
+    small_dsac(**saved).save(tmp_path / "model.zip")
+    with pytest.raises(ValueError, match=re.escape(message)):
+        DSAC.load(tmp_path / "model.zip", **given)
+
+
+@pytest.mark.parametrize("saved_rate", [3e-4, None])
+def test_an_alpha_learning_rate_given_to_load_takes_effect(tmp_path, silent_logger, saved_rate):
+    small_dsac(ent_coef_learning_rate=saved_rate, learning_rate=5e-4).save(tmp_path / "model.zip")
+    loaded = DSAC.load(tmp_path / "model.zip", ent_coef_learning_rate=1e-2)
+    loaded.set_logger(silent_logger)
+    fill_constant_buffer(loaded, reward=0.5, done=False)
+    loaded.train(gradient_steps=1, batch_size=32)  # the loaded Adam state held the saved rate
+    assert loaded.ent_coef_optimizer.param_groups[0]["lr"] == 1e-2
 
 
 def test_std_bar_and_every_optimiser_survive_save_load(tmp_path):

@@ -262,7 +262,9 @@ def test_a_sampled_controller_replaces_the_yaml_controller_and_keeps_its_setting
         model.learn(100, reset_num_timesteps=False)
         assert model.alpha_controller_state["config"] == state["config"] and model.alpha_controller_state["epoch"] == 4
         model.save(tmp_path / "model.zip")
-        loaded = ZooDSAC.load(tmp_path / "model.zip", env=model.get_env())
-        loaded.learn(50, reset_num_timesteps=False)
-    assert loaded.alpha_controller_state["config"] == state["config"] and loaded.alpha_controller_state["epoch"] == 5
+        for cls in (ZooDSAC, DSAC):  # also a plain DSAC.load of the file rl-zoo3 wrote
+            loaded = cls.load(tmp_path / "model.zip", env=model.get_env())
+            loaded.learn(50, reset_num_timesteps=False)
+            assert loaded.alpha_controller_state["config"] == state["config"], cls
+            assert loaded.alpha_controller_state["epoch"] == 5, cls
     assert not hasattr(yaml_callback, "model") or yaml_callback.model is None  # never started

@@ -16,9 +16,9 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples
-from stable_baselines3.common.utils import get_parameters_by_name
+from stable_baselines3.common.utils import get_parameters_by_name, update_learning_rate
 
-from sb3_dsac.callbacks import make_alpha_controller
+from sb3_dsac.callbacks import AlphaController, make_alpha_controller
 from sb3_dsac.common import torch_private
 from sb3_dsac.common.buffers import DSACReplayBuffer
 from sb3_dsac.common.checks import is_finite_number, is_non_negative_int, is_positive_int, is_positive_number
@@ -369,6 +369,15 @@ class DSAC(OffPolicyAlgorithm):
         if self.tau_b is not None and (not is_finite_number(self.tau_b) or not 0.0 < self.tau_b <= 1.0):
             raise ValueError(f"tau_b must be None (= tau) or in (0, 1], got {self.tau_b!r}")
         self._critic_type_options()  # refuses another critic type's options
+        # The critic is built from policy_kwargs: a loaded model keeps the one it was saved with (SB3's load
+        # refuses other policy_kwargs; these two arguments would get past it)
+        for name in ("critic_type", "n_quantiles"):
+            built = (self.policy_kwargs or {}).get(name, getattr(self, name))
+            if built != getattr(self, name):
+                raise ValueError(
+                    f"{name}={getattr(self, name)!r}, but this model's critic was built with {name}={built!r}: "
+                    "a loaded model keeps its critic (train a new model for another one)"
+                )
         if not is_positive_int(self.update_stats_window):
             raise ValueError(f"update_stats_window must be an integer >= 1, got {self.update_stats_window!r}")
         if self.matmul_precision not in MATMUL_PRECISIONS:
@@ -397,9 +406,17 @@ class DSAC(OffPolicyAlgorithm):
         self.returns = CRITIC_TYPES[self.critic_type](**self._critic_type_options())
         self.risk_measure = RiskMeasure.parse(self.risk)
         #: The controller of ``alpha_controller``, attached to every :meth:`learn`
-        self._alpha_controller_callback = (
-            None if self.alpha_controller is None else make_alpha_controller(self.alpha_controller)
-        )
+        self._alpha_controller_callback = self._controller_of_arguments()
+
+    def _controller_of_arguments(self) -> AlphaController | None:
+        """
+        The controller of ``alpha_controller``, over the settings a YAML controller carried over to it
+        (``_inherited_controller_config``, which :class:`~sb3_dsac.zoo.ZooDSAC` sets and the file keeps).
+        """
+        if self.alpha_controller is None:
+            return None
+        inherited = getattr(self, "_inherited_controller_config", {})
+        return make_alpha_controller({**inherited, **self.alpha_controller})
 
     def _setup_model(self) -> None:
         self._check_arguments()
@@ -494,6 +511,8 @@ class DSAC(OffPolicyAlgorithm):
         optimizers = [self.actor.optimizer, self.critic.optimizer]
         if self.ent_coef_optimizer is not None and self.ent_coef_learning_rate is None:
             optimizers.append(self.ent_coef_optimizer)  # on the schedule, as SB3 SAC's
+        elif self.ent_coef_optimizer is not None:  # a loaded optimiser's state holds the rate it was saved with
+            update_learning_rate(self.ent_coef_optimizer, self.ent_coef_learning_rate)
         self._update_learning_rate(optimizers)
         if self.ent_coef_optimizer is not None:
             self.logger.record("train/ent_coef_learning_rate", self.ent_coef_optimizer.param_groups[0]["lr"])
