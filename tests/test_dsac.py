@@ -537,6 +537,19 @@ def test_entropy_units_survive_save_load_and_older_files_load_with_sb3_units(tmp
     assert small_dsac().entropy_units == "squashed"
 
 
+def test_a_load_with_other_entropy_units_converts_the_saved_target_entropy(tmp_path):
+    # Pendulum's actions span +-2: in env units log pi is log 2 lower, the same target entropy log 2 higher
+    small_dsac().save(tmp_path / "model.zip")  # target_entropy "auto": -1 in squashed units
+    fresh = small_dsac(entropy_units="env").target_entropy
+    assert fresh == pytest.approx(-1.0 + np.log(2.0))
+    assert DSAC.load(tmp_path / "model.zip", entropy_units="env").target_entropy == pytest.approx(fresh)  # -1 before
+    # A target given to load is in the units it loads with
+    assert DSAC.load(tmp_path / "model.zip", entropy_units="env", target_entropy=-0.5).target_entropy == -0.5
+    assert DSAC.load(tmp_path / "model.zip", entropy_units="env", target_entropy="auto").target_entropy == pytest.approx(fresh)
+    assert DSAC.load(tmp_path / "model.zip", custom_objects=dict(target_entropy=-0.5)).target_entropy == -0.5
+    assert DSAC.load(tmp_path / "model.zip").target_entropy == -1.0
+
+
 def test_the_dual_update_switch_is_a_plain_saved_flag_and_learns_reads_no_tensor(tmp_path, monkeypatch):
     model = small_dsac()
     model.set_ent_coef(0.3)

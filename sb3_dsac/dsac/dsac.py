@@ -2,6 +2,8 @@
 
 import contextlib
 import inspect
+import io
+import pathlib
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from typing import Any, ClassVar, NamedTuple, TypeVar
@@ -442,6 +444,8 @@ class DSAC(OffPolicyAlgorithm):
 
         self._log_prob_shift = log_prob_shift(self.action_space, self.entropy_units)  # type: ignore[arg-type]
         self.target_entropy = self._resolve_target_entropy()
+        #: The units of the float ``target_entropy`` (saved: a load with other ``entropy_units`` converts it)
+        self._target_entropy_units = self.entropy_units
         alpha_lr = self.lr_schedule(1) if self.ent_coef_learning_rate is None else self.ent_coef_learning_rate
         self.temperature = EntropyCoefficient(self.ent_coef, self.target_entropy, alpha_lr, self.device)
         # The dual update's switch, saved as a plain attribute (development files before 0.2.0 kept it as the
@@ -455,7 +459,8 @@ class DSAC(OffPolicyAlgorithm):
         The target entropy in the units of ``entropy_units``. ``"auto"``: ``-dim(A)`` in SB3's squashed
         [-1, 1] action units (SB3 SAC). ``"reference"``: the DSAC-T reference's ``-dim(A)`` in the
         environment's action units, which in squashed units is ``-dim(A) - sum log((high - low) / 2)``
-        (the same where the bounds are +-1). A float is taken as it is.
+        (the same where the bounds are +-1). A float is in ``entropy_units``, or, loaded from a file that
+        had other units, converted from those (the same target, measured in the new units).
         """
         action_space: spaces.Box = self.action_space  # type: ignore[assignment]
         minus_dim = -float(np.prod(action_space.shape))
@@ -463,7 +468,26 @@ class DSAC(OffPolicyAlgorithm):
             return minus_dim - self._log_prob_shift
         if self.target_entropy == "reference":
             return minus_dim + log_prob_shift(action_space, "env") - self._log_prob_shift
-        return float(self.target_entropy)
+        units = getattr(self, "_target_entropy_units", None) or self.entropy_units  # None: given with these units
+        if units == self.entropy_units:
+            return float(self.target_entropy)
+        return float(self.target_entropy) + log_prob_shift(action_space, units) - self._log_prob_shift
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfDSAC],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfDSAC:
+        """SB3's ``load``; a ``target_entropy`` given here is in the ``entropy_units`` the model loads with."""
+        if "target_entropy" in kwargs or "target_entropy" in (custom_objects or {}):
+            kwargs["_target_entropy_units"] = None
+        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
 
     def _create_aliases(self) -> None:
         self.actor = self.policy.actor
