@@ -61,6 +61,10 @@ def test_q_bias_of_a_known_critic_equals_the_hand_value(silent_logger, truncate)
     np.testing.assert_allclose(biases, expected, atol=1e-6)
     assert model.logger.name_to_value["eval/q_bias"] == pytest.approx(expected.mean())
     assert model.logger.name_to_value["eval/q_bias_std"] == pytest.approx(expected.std())
+    if truncate:  # the critic is off by 2 - 0.5 / (1 - 0.9) = -3 everywhere; the meter reads the documented share
+        gamma, horizon = 0.9, 3
+        share = 1 - gamma * (1 - gamma**horizon) / ((1 - gamma) * horizon)
+        assert biases.mean() == pytest.approx(-3.0 * share, abs=1e-5)  # 0.187 of it
 
 
 @pytest.mark.parametrize("top_quantiles_to_drop, expected", [(None, 1.0), (1, 3.0)])
@@ -123,3 +127,29 @@ def test_the_meter_reads_log_pi_in_the_models_entropy_units(silent_logger):
     # G_t holds -alpha gamma^k log pi for k >= 1: shifted by -alpha shift sum_k gamma^k, so Q - G by +alpha shift ...
     expected = alpha * shift * np.array([gamma + gamma**2, gamma, 0.0])
     np.testing.assert_allclose(biases["env"] - biases["squashed"], expected, atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "message"),
+    [
+        (dict(eval_freq=0), ValueError, r"eval_freq must be an integer >= 1 \(env steps\), got 0"),
+        (dict(eval_freq=-5), ValueError, "eval_freq must be an integer >= 1"),
+        (dict(eval_freq=2.5), ValueError, "eval_freq must be an integer >= 1"),
+        (dict(n_episodes=0), ValueError, "n_episodes must be an integer >= 1, got 0"),
+        (dict(eval_env="Pendulum-v1"), TypeError, r"eval_env must be a single gymnasium.Env \(not vectorised\), got str"),
+        (dict(eval_env=make_vec_env("Pendulum-v1")), TypeError, "eval_env must be a single gymnasium.Env .* got DummyVecEnv"),
+    ],
+)
+def test_bad_meter_arguments_raise_naming_them(kwargs, error, message):
+    # Before: a ZeroDivisionError at the first step, no evaluation ever, or an error from numpy or the env
+    with pytest.raises(error, match=message):
+        QBiasCallback(**{"eval_env": gym.make("Pendulum-v1"), **kwargs})
+
+
+def test_a_model_on_vecnormalize_is_refused():
+    # Its critic learns normalised rewards from normalised observations, which the single eval_env does not give
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    model = DSAC("MlpPolicy", VecNormalize(make_vec_env("Pendulum-v1")), **TINY)
+    with pytest.raises(ValueError, match="QBiasCallback: the model trains on a VecNormalize env"):
+        model.learn(10, callback=QBiasCallback(gym.make("Pendulum-v1")))

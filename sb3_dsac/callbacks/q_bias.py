@@ -13,8 +13,14 @@ return from there, with the entropy term as in the critic's target (from the nex
 state, as the target does; a terminated one is not. ``q_bias = Q - G``: positive means
 overestimation.
 
-The estimate ``Q`` is what each algorithm's actor maximises: DSAC the twin minimum of the means
-(risk-neutral), SB3 SAC the twin minimum, sb3-contrib TQC the mean of all quantiles.
+The bootstrap carries the critic's own error into ``G``: a critic off by ``b`` everywhere reads
+``b (1 - gamma^{T-t})`` at step ``t``, so over an episode truncated at ``T`` the meter reports
+``1 - gamma (1 - gamma^T) / ((1 - gamma) T)`` of ``b``: 0.57 at gamma 0.99 and ``T`` 200 (Pendulum),
+0.90 at 0.99 and 1000, 0.37 at 0.999 and 1000. Compare runs at the same gamma and episode length.
+
+The estimate ``Q`` is the risk-neutral value of each algorithm's critic, the one set against ``G``:
+DSAC the twin minimum of the means (the mean over the critics with ``top_quantiles_to_drop``, as its
+actor), SB3 SAC the twin minimum, sb3-contrib TQC the mean of all quantiles.
 """
 
 import os
@@ -26,6 +32,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_dsac.callbacks.target import alpha_target
+from sb3_dsac.common.checks import is_positive_int
 
 
 def soft_returns(
@@ -79,11 +86,24 @@ class QBiasCallback(BaseCallback):
         self, eval_env: gym.Env, eval_freq: int = 10_000, n_episodes: int = 5, log_path: str | None = None, verbose: int = 0
     ):
         super().__init__(verbose)
+        if not isinstance(eval_env, gym.Env):  # a VecEnv is not one
+            raise TypeError(f"eval_env must be a single gymnasium.Env (not vectorised), got {type(eval_env).__name__}")
+        if not is_positive_int(eval_freq):
+            raise ValueError(f"eval_freq must be an integer >= 1 (env steps), got {eval_freq!r}")
+        if not is_positive_int(n_episodes):
+            raise ValueError(f"n_episodes must be an integer >= 1, got {n_episodes!r}")
         self.eval_env = eval_env
         self.eval_freq = eval_freq
         self.n_episodes = n_episodes
         self.log_path = log_path
         self.history: list[tuple[int, float, float]] = []
+
+    def _init_callback(self) -> None:
+        if self.model.get_vec_normalize_env() is not None:
+            raise ValueError(
+                "QBiasCallback: the model trains on a VecNormalize env, whose normalised rewards and observations "
+                "the single eval_env does not give; the meter supports models trained without VecNormalize"
+            )
 
     def _on_step(self) -> bool:
         # Each call is one step of every env: evaluate when it crosses a multiple of eval_freq env steps
