@@ -65,9 +65,15 @@ def test_dsac_takes_it_for_box_observations_and_keeps_every_other_choice(tmp_pat
     model.save(tmp_path / "model")
     assert type(DSAC.load(tmp_path / "model", env=model.get_env()).replay_buffer) is DSACReplayBuffer
 
-    # VecNormalize normalises the stored raw observations in float64: they stay float64
+    # VecNormalize normalises the stored raw observations in float64: they stay float64, also in a model saved
+    # without it and loaded with it (float32 before); the choice is not saved, so SB3's buffer loads a model of it
     env = VecNormalize(make_vec_env("InvertedPendulum-v4", n_envs=1, seed=0))
-    assert DSAC("MlpPolicy", env, buffer_size=100).replay_buffer.observations.dtype == np.float64
+    normalised = DSAC("MlpPolicy", env, buffer_size=100)
+    assert normalised.replay_buffer.observations.dtype == np.float64 and normalised.replay_buffer_kwargs == {}
+    assert DSAC.load(tmp_path / "model", env=env).replay_buffer.observations.dtype == np.float64
+    normalised.save(tmp_path / "normalised")
+    loaded = DSAC.load(tmp_path / "normalised", env=env, replay_buffer_class=ReplayBuffer)  # a TypeError before
+    assert type(loaded.replay_buffer) is ReplayBuffer
     # What the user asked for, and SB3's n-step buffer, are kept
     assert type(DSAC("MlpPolicy", "Pendulum-v1", replay_buffer_class=ReplayBuffer).replay_buffer) is ReplayBuffer
     assert type(DSAC("MlpPolicy", "Pendulum-v1", n_steps=3).replay_buffer) is NStepReplayBuffer

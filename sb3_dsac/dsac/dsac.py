@@ -427,11 +427,18 @@ class DSAC(OffPolicyAlgorithm):
         if self.update_stats.critic_loss.maxlen != self.update_stats_window or not hasattr(self.update_stats, "q_mean"):
             old, self.update_stats = self.update_stats, UpdateStatistics(self.update_stats_window)
             self.update_stats.extend_from(old)
-        if self.replay_buffer_class is None and self.n_steps == 1 and isinstance(self.observation_space, spaces.Box):
+        given_kwargs = self.replay_buffer_kwargs
+        if (
+            self.replay_buffer_class in (None, DSACReplayBuffer)
+            and self.n_steps == 1
+            and isinstance(self.observation_space, spaces.Box)
+        ):
             self.replay_buffer_class = DSACReplayBuffer
             if self._vec_normalize_env is not None:  # it normalises the stored raw observations in float64
-                self.replay_buffer_kwargs = {"float32_observations": False, **self.replay_buffer_kwargs}
+                # For this buffer only, not saved: a model loaded with or without VecNormalize chooses again
+                self.replay_buffer_kwargs = {"float32_observations": False, **given_kwargs}
         super()._setup_model()
+        self.replay_buffer_kwargs = given_kwargs
         self._create_aliases()
         self.batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
         self.batch_norm_stats_target = get_parameters_by_name(self.critic_target, ["running_"])
