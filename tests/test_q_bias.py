@@ -99,6 +99,18 @@ def test_the_meter_runs_during_training_of_each_algorithm(tmp_path, algo):
     assert np.all(np.isfinite(saved["arr_1"])) and np.all(saved["arr_2"] >= 0)
 
 
+@pytest.mark.parametrize("algo", [DSAC, SAC])
+def test_a_run_with_the_meter_is_the_run_without_it(algo):
+    """The meter's action draws must not shift the training's random stream (the same seed, the same networks)."""
+    params = []
+    for meter in (None, QBiasCallback(gym.make("Pendulum-v1"), eval_freq=50, n_episodes=1)):
+        model = algo("MlpPolicy", "Pendulum-v1", **TINY)
+        model.learn(120, callback=meter)
+        params.append(th.nn.utils.parameters_to_vector(model.policy.parameters()))
+    assert meter.history  # it evaluated
+    th.testing.assert_close(params[0], params[1], rtol=0, atol=0)
+
+
 def test_the_meter_counts_env_steps_of_all_envs_and_of_the_run_it_resumes():
     model = DSAC("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=3, seed=0), **TINY)
     meter = QBiasCallback(gym.make("Pendulum-v1"), eval_freq=100, n_episodes=1)

@@ -112,8 +112,15 @@ class QBiasCallback(BaseCallback):
         return True
 
     def evaluate(self) -> np.ndarray:
-        """Run the episodes, log, and return every ``Q - G`` of this evaluation."""
-        biases = np.concatenate([self._episode_bias() for _ in range(self.n_episodes)])
+        """
+        Run the episodes, log, and return every ``Q - G`` of this evaluation.
+
+        The policy's actions are drawn from a fork of torch's random generators, so training goes on
+        with the draws it would have had without the meter.
+        """
+        cuda = [self.model.device] if self.model.device.type == "cuda" else []
+        with th.random.fork_rng(devices=cuda):
+            biases = np.concatenate([self._episode_bias() for _ in range(self.n_episodes)])
         mean, std = float(biases.mean()), float(biases.std())
         self.history.append((self.num_timesteps, mean, std))
         self.logger.record("eval/q_bias", mean)
