@@ -6,6 +6,7 @@ import pytest
 import torch as th
 from sb3_contrib import TQC
 from stable_baselines3 import SAC
+from stable_baselines3.common.buffers import NStepReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_dsac import DSAC
@@ -42,6 +43,31 @@ def test_soft_returns_equal_the_hand_values():
     np.testing.assert_allclose(bootstrapped, [3.0])
 
 
+@pytest.mark.parametrize("n_steps", [1, 2, 3])
+@pytest.mark.parametrize("truncate", [False, True])
+def test_soft_returns_are_the_fixed_point_of_sb3s_n_step_target(n_steps, truncate):
+    """G_t = R + discount (1 - done) (G_next - alpha log pi_next), with R, discount, done from SB3's NStepReplayBuffer."""
+    gamma, alpha, length, bootstrap = 0.9, 0.3, 7, 5.0 if truncate else 0.0
+    rng = np.random.default_rng(0)
+    rewards, log_probs = rng.normal(size=length), rng.normal(size=length)
+    space = gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+    buffer = NStepReplayBuffer(length + 1, space, space, n_steps=n_steps, gamma=gamma)
+    for t in range(length):
+        end = t == length - 1
+        info = {"TimeLimit.truncated": end and truncate}
+        obs, next_obs = np.array([[t]], dtype=np.float32), np.array([[t + 1]], dtype=np.float32)
+        buffer.add(obs, next_obs, np.zeros((1, 1)), np.array([rewards[t]]), np.array([end]), [info])
+    samples = buffer._get_samples(np.arange(length))
+    following = samples.next_observations[:, 0].long().numpy()  # the step the target bootstraps at
+    returns = soft_returns(rewards, log_probs, gamma, alpha, bootstrap, n_steps)
+    soft_values = np.append(returns - alpha * log_probs, bootstrap)  # at steps 0 .. T
+    target = samples.rewards[:, 0].numpy() + (
+        samples.discounts[:, 0].numpy() * (1 - samples.dones[:, 0].numpy()) * soft_values[following]
+    )
+    np.testing.assert_allclose(returns, target, rtol=1e-5)
+    assert np.all(following <= length) and (n_steps == 1 or np.any(following - np.arange(length) > 1))
+
+
 @pytest.mark.parametrize("truncate", [False, True])
 def test_q_bias_of_a_known_critic_equals_the_hand_value(silent_logger, truncate):
     # Both critics output the mean 2.0 everywhere; alpha ~ 0; rewards 1 scaled by 0.5; gamma 0.9
@@ -65,6 +91,21 @@ def test_q_bias_of_a_known_critic_equals_the_hand_value(silent_logger, truncate)
         gamma, horizon = 0.9, 3
         share = 1 - gamma * (1 - gamma**horizon) / ((1 - gamma) * horizon)
         assert biases.mean() == pytest.approx(-3.0 * share, abs=1e-5)  # 0.187 of it
+
+
+def test_the_meter_reads_the_models_n_step_target(silent_logger):
+    # n_steps 3 on three-step episodes: the target never takes the entropy term, whatever alpha and log pi are
+    model = DSAC("MlpPolicy", ThreeSteps(), gamma=0.9, reward_scale=0.5, ent_coef=0.5, n_steps=3, **TINY)
+    assert model.replay_buffer.n_steps == 3
+    last = [m for m in model.critic.q_net.layers if hasattr(m, "weight")][-1]
+    with th.no_grad():
+        last.weight.zero_()
+        last.bias[:, 0, 0] = 2.0
+    model.set_logger(silent_logger)
+    meter = QBiasCallback(ThreeSteps(), n_episodes=2)
+    meter.init_callback(model)
+    returns = np.array([0.5 * (1 + 0.9 + 0.81), 0.5 * (1 + 0.9), 0.5])
+    np.testing.assert_allclose(meter.evaluate(), np.tile(2.0 - returns, 2), atol=1e-6)
 
 
 @pytest.mark.parametrize("top_quantiles_to_drop, expected", [(None, 1.0), (1, 3.0)])

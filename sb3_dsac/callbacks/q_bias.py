@@ -8,6 +8,8 @@ return from there, with the entropy term as in the critic's target (from the nex
     G_t = sum_{k >= 0} gamma^k r_s(t+k) - alpha sum_{k >= 1} gamma^k log pi(a_{t+k} | s_{t+k})
           [+ gamma^{T-t} (Q(s_T, a_T) - alpha log pi(a_T | s_T)) if the episode was truncated at T]
 
+(with n-step returns, the entropy term at every n-th step only, as that target has it: ``soft_returns``).
+
 ``r_s`` is the reward times the model's ``reward_scale`` and ``log pi`` is in its ``entropy_units``
 (the critic's units). A truncated episode (time limit) is bootstrapped with the critic at its last
 state, as the target does; a terminated one is not. ``q_bias = Q - G``: positive means
@@ -36,24 +38,38 @@ from sb3_dsac.common.checks import is_positive_int
 
 
 def soft_returns(
-    rewards: np.ndarray, next_log_probs: np.ndarray, gamma: float, alpha: float, bootstrap: float = 0.0
+    rewards: np.ndarray,
+    next_log_probs: np.ndarray,
+    gamma: float,
+    alpha: float,
+    bootstrap: float = 0.0,
+    n_steps: int = 1,
 ) -> np.ndarray:
     """
-    ``G_t`` for every step of one episode.
+    ``G_t`` for every step of one episode: the fixed point of the critic's target.
+
+    With n-step returns (SB3's ``NStepReplayBuffer``) the target takes the entropy term only where it
+    bootstraps, so ``G_t`` carries it at steps ``t + n, t + 2n, ...`` (and in ``bootstrap``)::
+
+        G_t = sum_{k >= 0} gamma^k r_s(t+k) - alpha sum_{j >= 1} gamma^{jn} log pi(a_{t+jn} | s_{t+jn})
 
     :param rewards: Scaled rewards ``r_s(0..T-1)``
     :param next_log_probs: ``log pi(a_t | s_t)`` for ``t = 0..T-1`` (the first one is not used)
     :param gamma: Discount factor
     :param alpha: Entropy coefficient
     :param bootstrap: Soft value at the state after the last step (0 for a termination)
+    :param n_steps: The critic's n of n-step returns
     :return: ``G_0 .. G_{T-1}``
     """
-    returns = np.zeros(len(rewards))
-    future = bootstrap  # soft value of the state after step t, seen from step t
-    for t in range(len(rewards) - 1, -1, -1):
-        returns[t] = rewards[t] + gamma * future
-        future = returns[t] - alpha * next_log_probs[t]
-    return returns
+    length = len(rewards)
+    discounted = np.zeros(length + 1)  # rewards from step t on, and the bootstrap
+    entropy = np.zeros(length + n_steps)  # sum_j gamma^{jn} log pi at t + jn, seen from step t
+    discounted[length] = bootstrap
+    for t in range(length - 1, -1, -1):
+        discounted[t] = rewards[t] + gamma * discounted[t + 1]
+        if t + n_steps < length:
+            entropy[t] = gamma**n_steps * (next_log_probs[t + n_steps] + entropy[t + n_steps])
+    return discounted[:length] - alpha * entropy[:length]
 
 
 def q_estimate(model: BaseAlgorithm, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
@@ -156,5 +172,6 @@ class QBiasCallback(BaseCallback):
         if truncated and not done:
             _, log_prob, (obs_tensor, action) = self._policy_step(obs)
             bootstrap = float(q_estimate(self.model, obs_tensor, action)[0]) - alpha * (log_prob + shift)
-        returns = soft_returns(np.array(rewards), np.array(log_probs), gamma, alpha, bootstrap)
+        n_steps = getattr(self.model.replay_buffer, "n_steps", 1)  # SB3's NStepReplayBuffer's, or one
+        returns = soft_returns(np.array(rewards), np.array(log_probs), gamma, alpha, bootstrap, n_steps)
         return np.array(estimates) - returns
