@@ -31,6 +31,18 @@ def _positive(kind: Callable[[str], float]) -> Callable[[str], float]:
     return parse
 
 
+#: The largest --seed: numpy seeds are < 2**32, and the evaluation env takes seed + 1
+MAX_SEED = 2**32 - 2
+
+
+def seed(text: str) -> int:
+    """An argparse type: an int in ``[0, MAX_SEED]``, else an error saying so."""
+    value = int(text)
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"must be in [0, {MAX_SEED}], got {text}")
+    return value
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="python -m sb3_dsac", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -38,7 +50,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--env", default="Pendulum-v1", help="gymnasium environment id (continuous actions)")
     parser.add_argument("--timesteps", type=_positive(int), default=6000, help="env steps to train")
     parser.add_argument("--learning-rate", type=_positive(float), default=1e-3)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=seed, default=0)
     parser.add_argument("--eval-episodes", type=_positive(int), default=10)
     parser.add_argument("--threads", type=_positive(int), default=1, help="torch threads (1 is fastest on small machines)")
     parser.add_argument("--save", default=None, help="where to save the trained model (.zip)")
