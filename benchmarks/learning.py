@@ -707,6 +707,27 @@ def iqm_with_ci(scores: np.ndarray, reps: int = 5000, seed: int = 0) -> tuple[fl
     return float(metrics.aggregate_iqm(runs)), float(low), float(high)
 
 
+#: The most seeds whose 95 % bootstrap interval of the IQM is always their range (:func:`small_sample_note`)
+RANGE_SEEDS = 4
+
+
+def small_sample_note(counts: list[int]) -> str:
+    """
+    A table's footnote when one of its cells has ``RANGE_SEEDS`` seeds or fewer, else "". There the 95 % interval
+    of :func:`iqm_with_ci` is the range of the seeds: a draw whose IQM is the worst seed's score (three of four
+    draws on it, or all of three) comes more often than 2.5 % (13 / 256 at 4 seeds, 1 / 27 at 3); and with 3 or
+    fewer the IQM is the mean (rliable trims a quarter of the runs, rounded down, from each end).
+    """
+    fewest = min((count for count in counts if count), default=None)
+    if fewest is None or fewest > RANGE_SEEDS:
+        return ""
+    return (
+        f"With {RANGE_SEEDS} seeds or fewer (here {fewest} in the smallest cell) an interval is the range of the"
+        " seeds' scores, and with 3 or fewer the IQM is their mean: two such rows' intervals are apart only when"
+        " every seed of one scores above every seed of the other."
+    )
+
+
 def ci_cell(interval: tuple[float, float, float] | None) -> str:
     """A report's cell of an :func:`iqm_with_ci` result: ``IQM [low, high]``, ``-`` for None."""
     return "{:.0f} [{:.0f}, {:.0f}]".format(*interval) if interval else "-"
@@ -738,12 +759,14 @@ def report(folder: Path, protocol: str, output: Path) -> str:
     columns += [f"mean of {first_of_window:,}-{spec.n_timesteps:,}"] if window > 1 else []
     header = "| row | what it changes | " + " | ".join(columns) + " | seeds done | commit |"
     lines += [header, "|" + "---|" * (len(columns) + 4)]
+    counts: list[int] = []
     for source, row, line in table_rows(protocol):
         cells, done = [], 0
         per_column = [scores_at(folder, source, row, budget) for budget in spec.budgets]
         per_column += [final_scores(folder, source, row)] if window > 1 else []
         for scores in per_column:
             done = max(done, len(scores))
+            counts.append(len(scores))
             cells.append(iqm_cell(scores))
         if done:
             commits = commits_cell(folder, source, row)
@@ -755,6 +778,8 @@ def report(folder: Path, protocol: str, output: Path) -> str:
         "Each cell: IQM of the seeds' deterministic evaluation return [95 % stratified-bootstrap CI] (rliable)."
         " The commit is the one the row's runs ran on (`git worktree add --detach <dir> <commit>` reruns them there).",
     ]
+    if note := small_sample_note(counts):
+        lines.append(note)
     if window > 1:
         lines.append(
             f"The last column scores each seed by its mean over the last {window} evaluations ({first_of_window:,} to "
@@ -1153,12 +1178,15 @@ def claims_table(folder: Path, claims: tuple[Claim, ...]) -> str:
         "| claim | a against b | a | b | P(a seed of a beats one of b) | verdict | for scale |",
         "|---|---|---|---|---|---|---|",
     ]
+    counts: list[int] = []
     for claim in claims:
         spec = PROTOCOLS[claim.protocol]
         where = f"{claim.text} (`{claim.protocol}`: {spec.env}, {spec.n_timesteps:,} steps)"
         b = row_label(claim.protocol, claim.b_protocol or claim.protocol, claim.b)
         cells = [where, f"{claim.a} against {b}", *verdict(folder, claim), claim.anchor or "-"]
         lines.append("| " + " | ".join(cells) + " |")
+        counts += [len(final_scores(folder, claim.protocol, claim.a))]
+        counts += [len(final_scores(folder, claim.b_protocol or claim.protocol, claim.b))]
     lines += [
         "",
         "a and b: IQM [95 % CI] of the seeds' mean deterministic evaluation return over the protocol's last"
@@ -1166,6 +1194,8 @@ def claims_table(folder: Path, claims: tuple[Claim, ...]) -> str:
         " evaluation). A claim is reproduced when a's 95 % stratified-bootstrap interval lies above b's, not"
         " reproduced when it lies below, inconclusive when they overlap (the ends compared before rounding).",
     ]
+    if note := small_sample_note(counts):
+        lines[-1] += " " + note
     return "\n".join(lines)
 
 

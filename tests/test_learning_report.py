@@ -9,7 +9,16 @@ import pytest
 import yaml
 from torch import nn
 
-from benchmarks.learning import PROTOCOLS, ROOT, iqm_with_ci, points, run_folder, table_rows
+from benchmarks.learning import (
+    PROTOCOLS,
+    RANGE_SEEDS,
+    ROOT,
+    iqm_with_ci,
+    points,
+    run_folder,
+    small_sample_note,
+    table_rows,
+)
 from sb3_dsac.dsac.policies import DEFAULT_NET_ARCH, DSACPolicy
 
 
@@ -33,6 +42,17 @@ def test_iqm_is_the_mean_of_the_middle_half_with_an_interval_around_it():
     assert low < 4.5 < high and 1.0 <= low and high <= 8.0
     # A single outlier barely moves the IQM
     assert iqm_with_ci(np.append(scores[:-1], 1e6), reps=200)[0] == pytest.approx(4.5)
+
+
+@pytest.mark.parametrize("n_seeds", [2, 3, 4, 5, 6])
+def test_the_interval_of_four_seeds_or_fewer_is_their_range_as_the_note_says(n_seeds):
+    scores = np.random.default_rng(n_seeds).normal(300.0, 100.0, size=n_seeds)
+    iqm, low, high = iqm_with_ci(scores)
+    assert ((low, high) == (scores.min(), scores.max())) == (n_seeds <= RANGE_SEEDS)
+    assert (iqm == pytest.approx(scores.mean())) == (n_seeds <= 3)
+    note = small_sample_note([10, n_seeds, 0])  # a cell without runs does not count
+    assert (note != "") == (n_seeds <= RANGE_SEEDS)
+    assert not note or f"here {n_seeds} in the smallest cell" in note
 
 
 def test_the_interval_is_the_same_on_every_call_and_moves_with_the_seed():
