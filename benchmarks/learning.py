@@ -632,7 +632,10 @@ def at_budget(steps: np.ndarray, budget: int, eval_freq: int) -> int | None:
 
 
 def scores_at(folder: Path, protocol: str, row: str, budget: int) -> np.ndarray:
-    """Each finished seed's evaluation return at ``budget`` env steps (:func:`at_budget`)."""
+    """
+    Each finished seed's evaluation return at ``budget`` env steps (:func:`at_budget`). A finished run without an
+    evaluation there is an error (as in :func:`final_scores`), not a column with one seed fewer.
+    """
     values = []
     for seed in PROTOCOLS[protocol].seeds:
         run = evaluations(folder, protocol, row, seed)
@@ -640,8 +643,12 @@ def scores_at(folder: Path, protocol: str, row: str, budget: int) -> np.ndarray:
             continue  # running or not started: only whole runs count
         steps, returns = run
         index = at_budget(steps, budget, PROTOCOLS[protocol].eval_freq)
-        if index is not None:
-            values.append(float(returns[index]))
+        if index is None:
+            raise ValueError(
+                f"{protocol} {row} seed {seed}: no evaluation at {budget:,} steps (its evaluations run from "
+                f"{int(steps[0]):,} to {int(steps[-1]):,})"
+            )
+        values.append(float(returns[index]))
     return np.array(values)
 
 

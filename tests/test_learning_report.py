@@ -152,6 +152,13 @@ def test_the_final_window_averages_each_seeds_last_evaluations(tmp_path, monkeyp
     assert "| mean of 90,000-100,000 |" in header
     assert "**In progress**: 2 of 20 runs finished" in text  # the 18 others are listed as not finished
     assert "last 3 evaluations (90,000 to 100,000 steps)" in text
+    # A finished run with a gap at a budget column is an error naming it, not a column of one seed fewer
+    gappy = write_run(folder, "hopper", "dsac", 2, np.full((20, 1), 600.0))
+    with np.load(gappy / "evaluations.npz") as data:
+        kept = data["timesteps"] != 50_000
+        np.savez(gappy / "evaluations.npz", **{key: data[key][kept] for key in data.files})
+    with pytest.raises(ValueError, match="hopper dsac seed 2: no evaluation at 50,000 steps"):
+        learning.scores_at(folder, "hopper", "dsac", 50_000)
 
 
 def test_training_episodes_of_a_resumed_run_keep_the_steps_each_process_trained_last(tmp_path):
