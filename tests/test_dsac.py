@@ -99,6 +99,25 @@ def test_actor_loss_leaves_the_critic_gradients_alone(silent_logger):
     assert all(th.equal(g, p.grad) for g, p in zip(critic_grads, model.critic.parameters(), strict=True))
 
 
+@pytest.mark.parametrize("update_order", ["sb3", "reference"])
+@pytest.mark.parametrize("frozen", ["first layer", "whole actor"])
+def test_frozen_actor_parameters_stay_and_the_rest_trains(silent_logger, update_order, frozen):
+    # A user freezes part of the actor after construction (a pretrained layer), as SAC allows
+    model = small_dsac(policy_delay=1, update_order=update_order)
+    model.set_logger(silent_logger)
+    fill_constant_buffer(model, reward=0.5, done=False)
+    layers = model.actor.latent_pi[0] if frozen == "first layer" else model.actor
+    for parameter in layers.parameters():
+        parameter.requires_grad_(False)
+    before = {name: p.detach().clone() for name, p in model.actor.named_parameters()}
+    model.train(gradient_steps=3, batch_size=32)
+    changed = {name for name, p in model.actor.named_parameters() if not th.equal(p, before[name])}
+    frozen_names = {name for name, p in model.actor.named_parameters() if not p.requires_grad}
+    assert not changed & frozen_names
+    assert changed == set(before) - frozen_names  # every trainable one moved
+    assert model.logger.name_to_value["train/n_updates"] == 3
+
+
 def test_train_logs_the_sb3_keys(silent_logger):
     model = small_dsac()
     model.set_logger(silent_logger)
@@ -323,6 +342,9 @@ BAD_ARGUMENTS = [
         dict(policy_kwargs=dict(critic_type="quantile")),
         r"critic_type='gaussian' and policy_kwargs\['critic_type'\]='quantile' disagree",
     ),
+    (dict(policy_kwargs=dict(n_critics=0)), "n_critics must be an integer >= 1, got 0"),
+    (dict(policy_kwargs=dict(n_critics=-1)), "n_critics must be an integer >= 1, got -1"),
+    (dict(policy_kwargs=dict(n_critics=2.0)), "n_critics must be an integer >= 1, got 2.0"),
 ]
 
 
@@ -370,7 +392,8 @@ def test_loading_a_file_of_another_algorithm_is_refused(tmp_path):
 def test_a_discrete_action_space_is_refused_as_sb3_refuses_it():
     # Catchable as SB3's unsupported-space AssertionError, and as the TypeError of earlier versions
     for error in (AssertionError, TypeError):
-        with pytest.raises(error, match=r"env.action_space must be a gymnasium.spaces.Box .*Discrete\(2\)"):
+        message = "DSAC needs a continuous action space: env.action_space must be a gymnasium.spaces.Box, got Discrete(2)"
+        with pytest.raises(error, match=f"^{re.escape(message)}$"):
             DSAC("MlpPolicy", "CartPole-v1")
 
 

@@ -289,8 +289,8 @@ class DSAC(OffPolicyAlgorithm):
         )
         if self.env is not None and not isinstance(self.action_space, SUPPORTED_ACTION_SPACES):
             raise UnsupportedSpaceError(
-                "DSAC needs a continuous action space: env.action_space must be a gymnasium.spaces.Box "
-                f"(one of {SUPPORTED_ACTION_SPACES}), got {self.action_space}"
+                "DSAC needs a continuous action space: env.action_space must be a gymnasium.spaces.Box, "
+                f"got {self.action_space}"
             )
         self.ent_coef = ent_coef
         self.ent_coef_learning_rate = ent_coef_learning_rate
@@ -652,10 +652,18 @@ class DSAC(OffPolicyAlgorithm):
         actions_pi, log_prob = self._policy_sample(observations)
         actor_loss = self._actor_loss(log_prob, self.critic(observations, actions_pi), ent_coef)
         zero_grad(self.actor.optimizer)
-        # Only the actor's gradients: the critic weights get none from this loss
-        actor_loss.backward(inputs=self._actor_parameters)
+        self._actor_backward(actor_loss)
         optimizer_step(self.actor.optimizer)
         return ActorStats(actor_loss.detach(), self.temperature.update(log_prob))
+
+    def _actor_backward(self, actor_loss: th.Tensor) -> None:
+        """
+        The actor loss's gradients for the actor's trainable parameters only: the critic weights get none from it.
+        The ones a user froze (``requires_grad_(False)``, at any time) are left out, as SAC's ``backward()`` leaves them.
+        """
+        trainable = [parameter for parameter in self._actor_parameters if parameter.requires_grad]
+        if trainable:
+            actor_loss.backward(inputs=trainable)
 
     def _joint_step(self, replay_data: ReplayBufferSamples, ent_coef: th.Tensor) -> tuple["CriticStats", "ActorStats"]:
         """
@@ -671,7 +679,7 @@ class DSAC(OffPolicyAlgorithm):
         zero_grad(self.critic.optimizer)
         critic_loss.backward()  # reaches the critics only: out reads the replay actions
         zero_grad(self.actor.optimizer)
-        actor_loss.backward(inputs=self._actor_parameters)
+        self._actor_backward(actor_loss)
         optimizer_step(self.critic.optimizer)
         optimizer_step(self.actor.optimizer)
         return critic_stats, ActorStats(actor_loss.detach(), self.temperature.update(log_prob))

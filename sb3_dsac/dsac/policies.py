@@ -167,6 +167,8 @@ class DSACPolicy(SACPolicy):
         if not is_positive_int(n_quantiles) or n_quantiles < 2:
             raise ValueError(f"n_quantiles must be an integer >= 2, got {n_quantiles!r}")
         self.n_quantiles = n_quantiles
+        if not is_positive_int(kwargs.get("n_critics", 2)):
+            raise ValueError(f"n_critics must be an integer >= 1, got {kwargs['n_critics']!r}")
         if kwargs.get("optimizer_kwargs") is None and kwargs.get("optimizer_class", th.optim.Adam) in FUSED_OPTIMIZERS:
             # One fused kernel per step instead of a loop over parameters
             kwargs["optimizer_kwargs"] = {"fused": True}
