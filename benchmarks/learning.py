@@ -1157,15 +1157,23 @@ class Claim:
     b_protocol: str = ""
 
 
-def verdict(folder: Path, claim: Claim) -> tuple[str, str, str, str]:
+def claim_scores(folder: Path | None, claim: Claim) -> tuple[np.ndarray, np.ndarray]:
+    """The :func:`final_scores` of the claim's rows ``a`` and ``b``."""
+    return final_scores(folder, claim.protocol, claim.a), final_scores(folder, claim.b_protocol or claim.protocol, claim.b)
+
+
+def verdict(
+    folder: Path | None, claim: Claim, scores: tuple[np.ndarray, np.ndarray] | None = None
+) -> tuple[str, str, str, str]:
     """
     ``a``'s and ``b``'s IQM [95 % CI] cells, P(a seed of ``a`` beats one of ``b``) and the verdict: reproduced
     (``a``'s interval above ``b``'s), not reproduced at this budget (below), inconclusive (the intervals overlap), or
-    in progress (seeds missing). Each seed scores its mean over the protocol's final window.
+    in progress (seeds missing). Each seed scores its mean over the protocol's final window (:func:`claim_scores`,
+    unless ``scores`` gives them).
     """
     spec = PROTOCOLS[claim.protocol]
     b_protocol = claim.b_protocol or claim.protocol
-    a, b = final_scores(folder, claim.protocol, claim.a), final_scores(folder, b_protocol, claim.b)
+    a, b = claim_scores(folder, claim) if scores is None else scores
     a_ci, b_ci = (iqm_with_ci(x) if len(x) else None for x in (a, b))
     cells = ci_cell(a_ci), ci_cell(b_ci)
     beats = f"{probability_of_improvement(a, b):.2f}" if len(a) and len(b) else "-"
@@ -1190,10 +1198,10 @@ def claims_table(folder: Path, claims: tuple[Claim, ...]) -> str:
         spec = PROTOCOLS[claim.protocol]
         where = f"{claim.text} (`{claim.protocol}`: {spec.env}, {spec.n_timesteps:,} steps)"
         b = row_label(claim.protocol, claim.b_protocol or claim.protocol, claim.b)
-        cells = [where, f"{claim.a} against {b}", *verdict(folder, claim), claim.anchor or "-"]
+        scores = claim_scores(folder, claim)
+        cells = [where, f"{claim.a} against {b}", *verdict(folder, claim, scores), claim.anchor or "-"]
         lines.append("| " + " | ".join(cells) + " |")
-        counts += [len(final_scores(folder, claim.protocol, claim.a))]
-        counts += [len(final_scores(folder, claim.b_protocol or claim.protocol, claim.b))]
+        counts += [len(seeds) for seeds in scores]
     lines += [
         "",
         "a and b: IQM [95 % CI] of the seeds' mean deterministic evaluation return over the protocol's last"

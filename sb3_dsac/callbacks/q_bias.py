@@ -63,13 +63,13 @@ def soft_returns(
     """
     length = len(rewards)
     discounted = np.zeros(length + 1)  # rewards from step t on, and the bootstrap
-    entropy = np.zeros(length + n_steps)  # sum_j gamma^{jn} log pi at t + jn, seen from step t
+    entropy = np.zeros(length)  # sum_j gamma^{jn} log pi at t + jn, seen from step t
     discounted[length] = bootstrap
     for t in range(length - 1, -1, -1):
         discounted[t] = rewards[t] + gamma * discounted[t + 1]
         if t + n_steps < length:
             entropy[t] = gamma**n_steps * (next_log_probs[t + n_steps] + entropy[t + n_steps])
-    return discounted[:length] - alpha * entropy[:length]
+    return discounted[:length] - alpha * entropy
 
 
 def q_estimate(model: BaseAlgorithm, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
