@@ -35,6 +35,7 @@ DSAC rows read ``hyperparams/dsac.yml``; SAC and TQC rows read rl-zoo3's own pre
 """
 
 import argparse
+import collections
 import functools
 import json
 import os
@@ -474,8 +475,9 @@ def monitor_episodes(run: Path, n_timesteps: int, checkpoint_freq: int) -> dict[
 def folder_record(folder: Path, protocol: str, row: str, seed: int, commit: str) -> dict[str, Any]:
     """
     The archive record of a finished run in ``folder``: its ``evaluations.npz`` (steps, returns, lengths), the
-    commit, the training episodes, and grid_point's trace (alpha, V and CPU seconds over the run) when it has one.
-    The training episodes are the trace's (every env) or else :func:`monitor_episodes`' (env 0's monitor CSV).
+    commit, the training episodes, and grid_point's trace (alpha, V and CPU seconds over the run) when it has one,
+    with the CPU each of the run's processes trained on where the trace records it (``processes``). The training
+    episodes are the trace's (every env) or else :func:`monitor_episodes`' (env 0's monitor CSV).
     """
     run = run_folder(folder, protocol, row, seed)
     data = np.load(run / "evaluations.npz")
@@ -487,6 +489,8 @@ def folder_record(folder: Path, protocol: str, row: str, seed: int, commit: str)
         trace = json.loads((run / "trace.json").read_text())
         episodes = trace["train_episodes"]
         record["trace"] = trace["records"]
+        if "processes" in trace:  # traces written before grid_point recorded its CPUs have none
+            record["processes"] = trace["processes"]
     else:
         episodes = monitor_episodes(run, PROTOCOLS[protocol].n_timesteps, PROTOCOLS[protocol].checkpoint_freq)
     if episodes is not None:
@@ -614,6 +618,31 @@ def trace(folder: Path, protocol: str, row: str, seed: int) -> list[dict[str, An
     """A finished run's trace (grid_point's records of alpha, V and CPU seconds); None if unfinished or not kept."""
     record = run_record(folder, protocol, row, seed)
     return None if record is None else record.get("trace")
+
+
+def processes(folder: Path, protocol: str, row: str, seed: int) -> list[dict[str, Any]] | None:
+    """A finished run's processes (the env step each began at, its CPU); None if unfinished or not recorded."""
+    record = run_record(folder, protocol, row, seed)
+    return None if record is None else record.get("processes")
+
+
+def cpu_line(folder: Path, protocol: str) -> str:
+    """
+    The CPUs the protocol's finished runs trained on, with how many runs each (a run resumed on another CPU
+    counts under both), from the runs that recorded them; "" if none did.
+    """
+    runs: collections.Counter[str] = collections.Counter()
+    for source, row, _ in table_rows(protocol):
+        for seed in PROTOCOLS[source].seeds:
+            cpus = {f"{p['cpu']}, {p['capability']}, torch {p['torch']}" for p in processes(folder, source, row, seed) or []}
+            runs.update(cpus)
+    if not runs:
+        return ""
+    return (
+        "The runs' CPUs (as grid_point recorded each process): "
+        + "; ".join(f"{cpu}: {count} run{'s' * (count != 1)}" for cpu, count in sorted(runs.items()))
+        + "."
+    )
 
 
 def at_budget(steps: np.ndarray, budget: int, eval_freq: int) -> int | None:
@@ -1000,6 +1029,8 @@ def cost_table(folder: Path, protocol: str) -> str:
     if len(lines) == 2:
         return ""
     lines += ["", "CPU seconds are the run process's own (`time.process_time`, one thread), evaluations included."]
+    if cpus := cpu_line(folder, protocol):
+        lines += ["", cpus]
     return "\n".join(lines)
 
 

@@ -24,13 +24,15 @@ def archive(tmp_path, monkeypatch):
     bootstrap = learning.iqm_with_ci
     monkeypatch.setattr(learning, "iqm_with_ci", lambda scores, reps=5000, seed=0: bootstrap(scores, min(reps, 300), seed))
 
-    def write(protocol, row, seed, returns, trace=None, steps=None, commit="test"):
+    def write(protocol, row, seed, returns, trace=None, steps=None, commit="test", processes=None):
         spec = learning.PROTOCOLS[protocol]
         steps = steps if steps is not None else [spec.eval_freq * (i + 1) for i in range(len(returns))]
         record = dict(protocol=protocol, env=spec.env, row=row, seed=seed, commit=commit, timesteps=list(steps))
         record.update(results=[[float(r)] * 2 for r in returns], ep_lengths=[[1, 1] for _ in returns])
         if trace is not None:
             record["trace"] = trace
+        if processes is not None:
+            record["processes"] = processes
         path = learning.archive_file(protocol, row, seed)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(record))
@@ -80,6 +82,22 @@ def test_the_cost_table_reads_cpu_hours_from_the_trace(archive):
     # 250 000 * 0.043 s = 2.99 h, 1 / 0.043 = 23.3 steps per second, 150 000 * 0.043 s = 1.79 h
     assert line == "| dsac | 2.99 [2.99, 2.99] | 23.3 | 1.79 (3 of 3) | 3 |"
     assert not any(line.startswith("| sac |") for line in table.splitlines())  # no run, no line
+    assert "CPUs" not in table  # these runs' traces record no processes (as those written before they did)
+
+
+def test_the_cost_table_names_each_cpu_the_runs_trained_on(archive):
+    trace = [dict(step=250_000, cpu_seconds=10_000.0, alpha=0.1)]
+    zen2, zen4 = (dict(cpu=f"AMD EPYC (family {family}, model 1)", capability=capability, torch="2.13.0+cpu")
+                  for family, capability in ((23, "AVX2"), (25, "AVX512")))  # fmt: skip
+    archive("humanoid", "dsac", 0, [1000] * 10, trace, processes=[dict(step=0, **zen4)])
+    # resumed twice, once on another CPU: counted once under each
+    resumed = [dict(step=step, **cpu) for step, cpu in ((0, zen4), (10, zen2), (20, zen2))]
+    archive("humanoid", "dsac", 1, [1000] * 10, trace, processes=resumed)
+    archive("humanoid", "sac", 0, [1000] * 10, trace)  # recorded none: not counted
+    assert learning.cost_table(None, "humanoid").splitlines()[-1] == (
+        "The runs' CPUs (as grid_point recorded each process): AMD EPYC (family 23, model 1), AVX2, torch 2.13.0+cpu:"
+        " 1 run; AMD EPYC (family 25, model 1), AVX512, torch 2.13.0+cpu: 2 runs."
+    )
 
 
 def test_the_trace_table_says_when_the_controller_settled_at_its_clamp(archive):
@@ -164,3 +182,7 @@ def test_a_resumed_run_keeps_its_cpu_seconds_and_every_training_episode(tmp_path
     assert trace["train_episodes"]["end_step"] == [200, 400, 600, 800, 1000]  # Pendulum's episodes: 200 steps
     assert len(trace["train_episodes"]["returns"]) == 5
     assert 0 < trace["records"][-1]["alpha"] < 1  # alpha learned from 1.0
+    # each process, with the step it began at; the second began at the checkpoint, not where the first stopped
+    from zoo_scripts.grid_point import machine
+
+    assert trace["processes"] == [dict(step=0, **machine()), dict(step=400, **machine())]

@@ -23,12 +23,16 @@ from its last checkpoint.)
 Every ``--trace-freq`` env steps the run also appends to its trace (``trace.json``, saved with each
 checkpoint and at the end): the env step, the CPU seconds the run has taken to get there (the
 processes before a resume count up to their checkpoint), alpha, and with an alpha controller its
-epoch, ``V`` and whether ``V`` was in the band; and every training episode's end step and return.
+epoch, ``V`` and whether ``V`` was in the band; and every training episode's end step and return. Each
+process that trains the run (the first and every resume) adds the env step it starts at and the CPU it runs on
+(:func:`machine`): torch's kernels may round otherwise on another CPU, so a run resumed elsewhere is a valid run
+of its seed but not the path the uninterrupted one would take.
 """
 
 import argparse
 import json
 import os
+import platform
 import shutil
 import signal
 import threading
@@ -45,6 +49,25 @@ from zoo_scripts.run_state import RUN_STATE, restore_run_state, save_run_state
 from zoo_scripts.runner import checkpoint_swap, complete_checkpoint
 
 
+def machine() -> dict[str, str]:
+    """
+    The CPU this process trains on: its model name (with family and model number where ``/proc/cpuinfo`` gives
+    them: "AMD EPYC" names several generations), torch's CPU kernel level (``AVX2``, ``AVX512``, ...) and version.
+    """
+    fields: dict[str, str] = {}
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.is_file():
+        for line in cpuinfo.read_text().splitlines():
+            key, _, value = line.partition(":")
+            if not line.strip():
+                break  # the first processor's block is enough
+            fields.setdefault(key.strip(), value.strip())
+    cpu = fields.get("model name") or platform.processor() or platform.machine()
+    if "cpu family" in fields and "model" in fields:
+        cpu += f" (family {fields['cpu family']}, model {fields['model']})"
+    return dict(cpu=cpu, capability=th.backends.cpu.get_cpu_capability(), torch=th.__version__)
+
+
 class RunTrace(BaseCallback):
     """
     The run's cost, temperature and training episodes over env steps.
@@ -52,8 +75,9 @@ class RunTrace(BaseCallback):
     ``records``: one every ``trace_freq`` env steps, at the end of a rollout (``step``, ``cpu_seconds``,
     ``alpha``; with an alpha controller also its ``epoch``, ``V`` and ``in_band``). ``train_episodes``:
     the env step at which each training episode ended and its return (Monitor's, unscaled), from every
-    env. ``saved`` is the trace of the processes before (up to their checkpoint); CPU seconds continue
-    from its last record.
+    env. ``processes``: for each process that trained the run, the env step it started at and its
+    :func:`machine`. ``saved`` is the trace of the processes before (up to their checkpoint); CPU seconds
+    continue from its last record.
     """
 
     def __init__(self, trace_freq: int, saved: dict[str, Any] | None = None):
@@ -64,8 +88,12 @@ class RunTrace(BaseCallback):
         episodes = saved.get("train_episodes", {})
         self.end_steps: list[int] = list(episodes.get("end_step", []))
         self.returns: list[float] = list(episodes.get("returns", []))
+        self.processes: list[dict[str, Any]] = list(saved.get("processes", []))
         self.cpu_before = self.records[-1]["cpu_seconds"] if self.records else 0.0
         self.cpu_start = time.process_time()
+
+    def _on_training_start(self) -> None:
+        self.processes.append(dict(step=int(self.num_timesteps), **machine()))
 
     def _on_step(self) -> bool:
         for info in self.locals.get("infos", ()):
@@ -100,7 +128,8 @@ class RunTrace(BaseCallback):
         records = self.records
         if not records or records[-1]["step"] != self.num_timesteps:
             records = [*records, self.record()]
-        trace = dict(records=records, train_episodes=dict(end_step=self.end_steps, returns=self.returns))
+        episodes = dict(end_step=self.end_steps, returns=self.returns)
+        trace = dict(records=records, train_episodes=episodes, processes=self.processes)
         path.with_suffix(".tmp").write_text(json.dumps(trace) + "\n")
         os.replace(path.with_suffix(".tmp"), path)
 
