@@ -710,7 +710,8 @@ def training_scores(folder: Path, protocol: str, row: str) -> tuple[np.ndarray, 
     """
     Each finished seed's mean return over the training episodes that ended within the final
     ``(final_window - 1) * eval_freq`` env steps (the span of the last ``final_window`` evaluations),
-    and how many episodes that is; seeds whose training episodes were not kept are left out.
+    and how many episodes that is; seeds whose training episodes were not kept, or none of which ended in the
+    window (an episode longer than it), are left out.
     """
     spec = PROTOCOLS[protocol]
     first = spec.final_window_start
@@ -720,6 +721,8 @@ def training_scores(folder: Path, protocol: str, row: str) -> tuple[np.ndarray, 
         if episodes:
             ends, returns = np.array(episodes["end_step"]), np.array(episodes["returns"])
             in_window = returns[(ends > first) & (ends <= spec.n_timesteps)]
+            if not len(in_window):
+                continue
             means.append(float(in_window.mean()))
             counts.append(len(in_window))
     return np.array(means), np.array(counts)

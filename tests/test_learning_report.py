@@ -197,6 +197,13 @@ def test_training_scores_average_the_episodes_of_the_final_window(tmp_path, monk
     shutil.rmtree(folder)
     assert learning.training_scores(folder, "hopper", "sac")[0] == pytest.approx([(9 * 700 + 300) / 10])
     assert "| sac | 660 [660, 660] | 10-10 | 1 |" in learning.training_table(folder, "hopper")
+    # A seed none of whose episodes ended in the window (one episode from 80k to the end, unfinished) is left out,
+    # not scored nan
+    run = write_run(folder, "hopper", "sac", 1, np.ones((20, 10)))
+    rows = ["#{}", "r,l,t"] + [f"100.0,1000,{k + 1}" for k in range(80)]
+    (run / "0.monitor.csv").write_text("\n".join(rows) + "\n")
+    scores, counts = learning.training_scores(folder, "hopper", "sac")
+    assert scores == pytest.approx([(9 * 700 + 300) / 10]) and counts.tolist() == [10]
 
 
 def test_the_hopper_rows_that_share_runs_have_the_same_settings():
