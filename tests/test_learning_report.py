@@ -44,6 +44,18 @@ def test_iqm_is_the_mean_of_the_middle_half_with_an_interval_around_it():
     assert iqm_with_ci(np.append(scores[:-1], 1e6), reps=200)[0] == pytest.approx(4.5)
 
 
+@pytest.mark.parametrize("n_seeds", [1, 3, 4, 5, 10])
+def test_the_interval_is_rliables_iqm_of_each_resample_to_the_last_digit(n_seeds):
+    """The resamples' IQMs in one trim_mean are rliable's ``aggregate_iqm`` of each: the archived pages read the same."""
+    from rliable import metrics
+
+    scores = np.random.default_rng(n_seeds).normal(300.0, 100.0, size=n_seeds)
+    generator, runs = np.random.default_rng(7), scores.reshape(-1, 1)
+    draws = [metrics.aggregate_iqm(runs[generator.choice(n_seeds, runs.shape), 0]) for _ in range(400)]
+    low, high = np.percentile(draws, [2.5, 97.5])
+    assert iqm_with_ci(scores, reps=400, seed=7) == (metrics.aggregate_iqm(scores), low, high)
+
+
 @pytest.mark.parametrize("n_seeds", [2, 3, 4, 5, 6])
 def test_the_interval_of_four_seeds_or_fewer_is_their_range_as_the_note_says(n_seeds):
     scores = np.random.default_rng(n_seeds).normal(300.0, 100.0, size=n_seeds)
