@@ -128,21 +128,21 @@ def test_list_says_how_far_a_stopped_run_got_and_where_it_resumes(tmp_path, monk
 
     monkeypatch.setattr(learning, "ARCHIVE", tmp_path / "archive")
     folder = tmp_path / "logs"
-    run = write_run(folder, "idp", "sac", 1, np.ones((7, 10)), finished=False)  # evaluated to 35k
+    run = write_run(folder, "idp", "sac", 1, np.arange(70.0).reshape(7, 10), finished=False)  # evaluated to 35k
     (run / "checkpoint").mkdir()
     model = SAC("MlpPolicy", "Pendulum-v1", buffer_size=100)
     model.num_timesteps = 25_000
     model.save(run / "checkpoint" / "model.zip")  # what grid_point's checkpoint writes
 
     assert learning.point_status(folder, "idp", "sac", 1) == (
-        "part-way: evaluated to 35,000 of 50,000 steps, resumes from its checkpoint at 25,000"
+        "part-way: evaluated to 35,000 of 50,000 steps (return 64.5 there), resumes from its checkpoint at 25,000"
     )
     assert learning.point_status(folder, "idp", "sac", 2) == "to do"
     (run / "checkpoint" / "model.zip").unlink()
     assert learning.point_status(folder, "idp", "sac", 1).endswith("restarts (no checkpoint)")
     learning.main(["list", "--protocols", "idp", "--rows", "sac", "--seeds", "1", "2", "-f", str(folder)])
     assert capsys.readouterr().out.splitlines() == [
-        "idp sac 1 part-way: evaluated to 35,000 of 50,000 steps, restarts (no checkpoint)",
+        "idp sac 1 part-way: evaluated to 35,000 of 50,000 steps (return 64.5 there), restarts (no checkpoint)",
         "idp sac 2 to do",
     ]
 

@@ -121,15 +121,19 @@ class Run:
             return int(json.loads(archive.read("data"))["num_timesteps"])
 
     def status(self) -> str:
-        """``finished``, ``part-way: ...`` (how far it got, where it resumes) or ``to do``."""
+        """
+        ``finished``, ``part-way: ...`` (how far it got, its last evaluation's mean return, where it resumes) or
+        ``to do``.
+        """
         if self.finished:
             return "finished"
         if not (self.folder / "evaluations.npz").is_file():
             return "to do"
-        evaluated = int(np.load(self.folder / "evaluations.npz")["timesteps"][-1])
+        evaluations = np.load(self.folder / "evaluations.npz")
+        evaluated, last = int(evaluations["timesteps"][-1]), float(np.mean(evaluations["results"][-1]))
         checkpoint = self.checkpoint_step()
         resumes = f"resumes from its checkpoint at {checkpoint:,}" if checkpoint is not None else "restarts (no checkpoint)"
-        return f"part-way: evaluated to {evaluated:,} of {self.n_timesteps:,} steps, {resumes}"
+        return f"part-way: evaluated to {evaluated:,} of {self.n_timesteps:,} steps (return {last:.1f} there), {resumes}"
 
     @contextmanager
     def lock(self, poll: float = 5.0) -> Iterator[int]:
