@@ -1195,10 +1195,15 @@ class Claim:
     #: ``b``'s protocol, when the compared row comes from another protocol (same env and budget)
     b_protocol: str = ""
 
+    @property
+    def b_source(self) -> str:
+        """The protocol whose runs row ``b`` reads: ``b_protocol``, else the claim's own."""
+        return self.b_protocol or self.protocol
+
 
 def claim_scores(folder: Path | None, claim: Claim) -> tuple[np.ndarray, np.ndarray]:
     """The :func:`final_scores` of the claim's rows ``a`` and ``b``."""
-    return final_scores(folder, claim.protocol, claim.a), final_scores(folder, claim.b_protocol or claim.protocol, claim.b)
+    return final_scores(folder, claim.protocol, claim.a), final_scores(folder, claim.b_source, claim.b)
 
 
 def verdict(
@@ -1210,14 +1215,13 @@ def verdict(
     in progress (seeds missing). Each seed scores its mean over the protocol's final window (:func:`claim_scores`,
     unless ``scores`` gives them).
     """
-    spec = PROTOCOLS[claim.protocol]
-    b_protocol = claim.b_protocol or claim.protocol
+    spec, b_spec = PROTOCOLS[claim.protocol], PROTOCOLS[claim.b_source]
     a, b = claim_scores(folder, claim) if scores is None else scores
     a_ci, b_ci = (iqm_with_ci(x) if len(x) else None for x in (a, b))
     cells = ci_cell(a_ci), ci_cell(b_ci)
     beats = f"{probability_of_improvement(a, b):.2f}" if len(a) and len(b) else "-"
-    if a_ci is None or b_ci is None or len(a) < len(spec.seeds) or len(b) < len(PROTOCOLS[b_protocol].seeds):
-        done = f"{len(a)} of {len(spec.seeds)} and {len(b)} of {len(PROTOCOLS[b_protocol].seeds)} seeds"
+    if a_ci is None or b_ci is None or len(a) < len(spec.seeds) or len(b) < len(b_spec.seeds):
+        done = f"{len(a)} of {len(spec.seeds)} and {len(b)} of {len(b_spec.seeds)} seeds"
         return (*cells, beats, f"in progress ({done} finished)")
     if a_ci[1] > b_ci[2]:
         return (*cells, beats, "reproduced")
@@ -1236,7 +1240,7 @@ def claims_table(folder: Path, claims: tuple[Claim, ...]) -> str:
     for claim in claims:
         spec = PROTOCOLS[claim.protocol]
         where = f"{claim.text} (`{claim.protocol}`: {spec.env}, {spec.n_timesteps:,} steps)"
-        b = row_label(claim.protocol, claim.b_protocol or claim.protocol, claim.b)
+        b = row_label(claim.protocol, claim.b_source, claim.b)
         scores = claim_scores(folder, claim)
         cells = [where, f"{claim.a} against {b}", *verdict(folder, claim, scores), claim.anchor or "-"]
         lines.append("| " + " | ".join(cells) + " |")
