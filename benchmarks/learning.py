@@ -21,8 +21,8 @@ its queue, which ``--storage``, ``--study-name`` and ``--join`` share across mac
 
 A finished run's evaluations are also kept in the repository, in
 ``docs/results/learning_runs/<protocol>/<env>/<row>/seed<seed>.json`` (steps, per-episode returns,
-the training episodes' end steps and returns, and the commit it ran on; ``collect`` copies the
-finished runs of a folder there). ``report`` and ``run`` read that archive too: a run found there
+the training episodes' end steps and returns, DSAC's critics' return mean and std over the run from its
+tensorboard log, and the commit it ran on; ``collect`` copies the finished runs of a folder there). ``report`` and ``run`` read that archive too: a run found there
 counts as finished, so losing ``logs/`` loses no result. A run whose settings are those of another
 protocol's row is archived under both names (its JSON's ``archived_from`` names the first).
 
@@ -370,6 +370,28 @@ PROTOCOLS: dict[str, Protocol] = {
             )
         },
     ),
+    # After humanoid's dsac seeds 0 and 1 diverged near 50 000 steps (the critics' std and mean ran away, alpha climbed
+    # to ~10): the class defaults with one suspect changed per row, the critic loss or the update schedule (DSAC-T's
+    # reference and the Table 2 preset: lr 1e-4, alpha's 3e-4, policy delay 2). Cost: ~3.5 and ~3 CPU hours a run (the
+    # schedule's delay halves the actor's work), ~20 for the protocol (6 runs)
+    "humanoid-critic": Protocol(
+        **HUMANOID,
+        compare_with=(("humanoid", "dsac"), ("humanoid", "sac"), ("humanoid", "tqc")),
+        rows={
+            "dsac-loss-2025": Row(
+                "dsac",
+                {"critic_loss": "dsac-t-2025"},
+                "the class defaults but the July-2025 critic loss (Huber terms, clamped weight)",
+                conf="dsac_class_defaults.yml",
+            ),
+            "dsac-t-schedule": Row(
+                "dsac",
+                {"learning_rate": 1e-4, "ent_coef_learning_rate": 3e-4, "policy_delay": 2},
+                "the class defaults but DSAC-T's update schedule (lr 1e-4, alpha's 3e-4, policy delay 2)",
+                conf="dsac_class_defaults.yml",
+            ),
+        },
+    ),
 }
 
 
@@ -472,12 +494,55 @@ def monitor_episodes(run: Path, n_timesteps: int, checkpoint_freq: int) -> dict[
     return dict(end_step=ends, returns=returns)
 
 
+#: DSAC's training scalars (SB3 logger keys) that the archive keeps from a run's tensorboard log: the critics'
+#: batch-mean return mean and std, where a diverging critic shows first
+CRITIC_KEYS = ("train/q_mean", "train/return_std")
+#: ... one value per this many env steps, the last logged in each span (the trace's cadence)
+CRITIC_EVERY = 1000
+
+
+def critic_scalars(run: Path) -> dict[str, list[list[float]]] | None:
+    """
+    :data:`CRITIC_KEYS` over a run, ``[[step, value], ...]`` each, from the tensorboard log grid_point writes beside
+    the run folder (one event file per process that trained it), the last value logged in each :data:`CRITIC_EVERY`
+    span. A process's values replace what an earlier one logged from the step it began at on (an earlier process
+    killed after its last checkpoint logged steps that its successor trained again). None when no log holds them
+    (SAC and TQC log no such keys) or tensorboard is not installed.
+    """
+    try:
+        from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    except ImportError:
+        return None
+    logs = []
+    for path in (run.parent.parent / "tb").glob("*/*/events.out.tfevents.*"):
+        accumulator = EventAccumulator(str(path), size_guidance={"scalars": 0})
+        accumulator.Reload()
+        tags = accumulator.Tags()["scalars"]
+        events = {key: accumulator.Scalars(key) for key in CRITIC_KEYS if key in tags}
+        if any(events.values()):
+            logs.append((min(e[0].wall_time for e in events.values() if e), events))
+    if not logs:
+        return None
+    series: dict[str, dict[int, float]] = {key: {} for key in CRITIC_KEYS}
+    for _, events in sorted(logs, key=lambda log: log[0]):
+        for key, scalars in events.items():
+            if scalars:
+                kept = {step: value for step, value in series[key].items() if step < scalars[0].step}
+                series[key] = kept | {e.step: e.value for e in scalars}
+    result = {}
+    for key, values in series.items():
+        last = {step // CRITIC_EVERY: (step, value) for step, value in sorted(values.items())}
+        result[key] = [[step, float(f"{value:.5g}")] for step, value in last.values()]
+    return result
+
+
 def folder_record(folder: Path, protocol: str, row: str, seed: int, commit: str) -> dict[str, Any]:
     """
     The archive record of a finished run in ``folder``: its ``evaluations.npz`` (steps, returns, lengths), the
     commit, the training episodes, and grid_point's trace (alpha, V and CPU seconds over the run) when it has one,
-    with the CPU each of the run's processes trained on where the trace records it (``processes``). The training
-    episodes are the trace's (every env) or else :func:`monitor_episodes`' (env 0's monitor CSV).
+    with the CPU each of the run's processes trained on where the trace records it (``processes``), and DSAC's
+    :func:`critic_scalars` (``critic``) where its tensorboard log holds them. The training episodes are the trace's
+    (every env) or else :func:`monitor_episodes`' (env 0's monitor CSV).
     """
     run = run_folder(folder, protocol, row, seed)
     data = np.load(run / "evaluations.npz")
@@ -495,6 +560,8 @@ def folder_record(folder: Path, protocol: str, row: str, seed: int, commit: str)
         episodes = monitor_episodes(run, PROTOCOLS[protocol].n_timesteps, PROTOCOLS[protocol].checkpoint_freq)
     if episodes is not None:
         record["train_episodes"] = episodes
+    if (critic := critic_scalars(run)) is not None:
+        record["critic"] = critic
     return record
 
 
@@ -506,23 +573,27 @@ def archive_run(folder: Path, protocol: str, row: str, seed: int, commit: str) -
     return path
 
 
-def add_training_episodes(folder: Path, protocol: str, row: str, seed: int) -> bool:
+#: What ``collect`` adds to a run archived without it, from its run folder (older archives lack them)
+FILLED_KEYS = ("train_episodes", "critic")
+
+
+def add_missing(folder: Path, protocol: str, row: str, seed: int) -> list[str]:
     """
-    Add the training episodes to an archived run that has none, from its run folder, if the folder
-    holds the same run (the same evaluations); True if added.
+    Add the :data:`FILLED_KEYS` that an archived run lacks from its run folder, if the folder holds the same run
+    (the same evaluations) and has them; the keys added.
     """
     path = archive_file(protocol, row, seed)
     record = json.loads(path.read_text())
-    if "train_episodes" in record or not has_final_model(folder, protocol, row, seed):
-        return False
+    if all(key in record for key in FILLED_KEYS) or not has_final_model(folder, protocol, row, seed):
+        return []
     fresh = folder_record(folder, protocol, row, seed, record["commit"])
     if fresh["timesteps"] != record["timesteps"] or not np.allclose(fresh["results"], record["results"]):
-        return False
-    if "train_episodes" not in fresh:
-        return False
-    record["train_episodes"] = fresh["train_episodes"]
-    path.write_text(json.dumps(record) + "\n")
-    return True
+        return []
+    added = [key for key in FILLED_KEYS if key not in record and key in fresh]
+    if added:
+        record.update((key, fresh[key]) for key in added)
+        path.write_text(json.dumps(record) + "\n")
+    return added
 
 
 def config_file(line: Row, env_id: str) -> str | None:
@@ -612,6 +683,12 @@ def training_episodes(folder: Path, protocol: str, row: str, seed: int) -> dict[
     """A finished run's training episodes (from ``folder``, else the archive); None if not kept."""
     record = run_record(folder, protocol, row, seed)
     return None if record is None else record.get("train_episodes")
+
+
+def critic(folder: Path | None, protocol: str, row: str, seed: int) -> dict[str, list[list[float]]] | None:
+    """A finished run's :func:`critic_scalars`; None if unfinished or not kept."""
+    record = run_record(folder, protocol, row, seed)
+    return None if record is None else record.get("critic")
 
 
 def trace(folder: Path, protocol: str, row: str, seed: int) -> list[dict[str, Any]] | None:
@@ -842,6 +919,8 @@ def report(folder: Path, protocol: str, output: Path) -> str:
         lines += ["", table]
     if plot_traces(folder, protocol, output / f"learning_{protocol}_alpha.png"):
         lines += ["", f"![{protocol}: alpha and V](learning_{protocol}_alpha.png)"]
+    if plot_critics(folder, protocol, output / f"learning_{protocol}_critic.png"):
+        lines += ["", f"![{protocol}: the critics' return mean and std](learning_{protocol}_critic.png)"]
     return "\n".join(lines) + "\n"
 
 
@@ -1170,6 +1249,48 @@ def plot_traces(folder: Path, protocol: str, path: Path) -> bool:
     return True
 
 
+def plot_critics(folder: Path | None, protocol: str, path: Path) -> bool:
+    """
+    DSAC's critics over env steps for every run that kept them (:func:`critic_scalars`): the batch-mean return mean
+    (``train/q_mean``) and std (``train/return_std``) the critics predict, one line per seed; False if none.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [
+        (source, row, scalars)
+        for source, row, _ in table_rows(protocol)
+        for seed in PROTOCOLS[source].seeds
+        if (scalars := critic(folder, source, row, seed))
+    ]
+    if not runs:
+        return False
+    fig, axes = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
+    colours = dict(zip(dict.fromkeys(row for _, row, _ in runs), plt.get_cmap("tab10").colors, strict=False))
+    labelled: set[str] = set()
+    for source, row, scalars in runs:
+        label = None if row in labelled else row_label(protocol, source, row)
+        labelled.add(row)
+        for ax, key in zip(axes, CRITIC_KEYS, strict=True):
+            steps, values = zip(*scalars[key], strict=True) if scalars.get(key) else ((), ())
+            ax.plot(steps, values, color=colours[row], lw=1, alpha=0.8, label=label)
+    axes[0].set_yscale("symlog", linthresh=100.0)
+    axes[0].set_ylabel("critics' mean return (train/q_mean)")
+    axes[0].axhline(0.0, color="grey", lw=0.5)
+    axes[0].legend(fontsize=8, frameon=False)
+    axes[0].set_title(f"{PROTOCOLS[protocol].env}: DSAC's critics, batch means over each logging span, every seed")
+    axes[1].set_yscale("log")
+    axes[1].set_ylabel("critics' return std (train/return_std)")
+    axes[1].set_xlabel("env steps")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
 def status_lines(folder: Path, protocol: str) -> list[str]:
     """One line per run of ``protocol`` that is not finished (``list`` says how far each has got)."""
     spec = PROTOCOLS[protocol]
@@ -1321,8 +1442,10 @@ PAGES: dict[str, Page] = {
             " `tuning-pendulum` replays the best trial of an Optuna study (`python benchmarks/learning.py tune`) against"
             " the preset on seeds the study never used. Run after those: `paper-humanoid-linear` and"
             " `paper-swimmer-linear` (the paper's linear variance-adaptive rule on the same preset) and `humanoid-nets`"
-            " (the class defaults with SAC's 2 x 256 ReLU nets). The anchors are the paper's Figures 2-3 and rl-zoo3's"
-            " published scores, at other budgets: for scale, not for the verdicts."
+            " (the class defaults with SAC's 2 x 256 ReLU nets), and `humanoid-critic` after `humanoid`'s dsac seeds"
+            " diverged (the class defaults with the July-2025 critic loss, or with DSAC-T's update schedule). The"
+            " anchors are the paper's Figures 2-3 and rl-zoo3's published scores, at other"
+            " budgets: for scale, not for the verdicts."
         ),
         protocols=(
             "paper-humanoid",
@@ -1332,6 +1455,7 @@ PAGES: dict[str, Page] = {
             "paper-humanoid-linear",
             "paper-swimmer-linear",
             "humanoid-nets",
+            "humanoid-critic",
         ),
         claims=(
             Claim(
@@ -1382,6 +1506,22 @@ PAGES: dict[str, Page] = {
                 "SAC's 2 x 256 ReLU nets learn Humanoid at least as well as the default 3 x 256 GELU",
                 "humanoid-nets",
                 "dsac-relu-2x256",
+                "dsac",
+                "",
+                "humanoid",
+            ),
+            Claim(
+                "The July-2025 critic loss learns Humanoid at least as well as the default DSAC-T loss",
+                "humanoid-critic",
+                "dsac-loss-2025",
+                "dsac",
+                "",
+                "humanoid",
+            ),
+            Claim(
+                "DSAC-T's update schedule learns Humanoid at least as well as the default (SAC's)",
+                "humanoid-critic",
+                "dsac-t-schedule",
                 "dsac",
                 "",
                 "humanoid",
@@ -1527,9 +1667,9 @@ def main(argv: list[str] | None = None) -> None:
         for point in found:
             print("archived", archive_run(folder, *point, args.commit or current_commit()))
         print(f"{len(found)} runs archived")
-        filled = [p for p in todo if archive_file(*p).is_file() and add_training_episodes(folder, *p)]
-        for point in filled:
-            print("training episodes added to", archive_file(*point))
+        for point in todo:
+            if archive_file(*point).is_file() and (added := add_missing(folder, *point)):
+                print(f"{', '.join(added)} added to", archive_file(*point))
     elif args.command == "run":
         left = [p for p in todo if not is_finished(folder, *p)]
         print(f"{len(todo) - len(left)} of {len(todo)} runs finished; {len(left)} to go on {args.workers} workers", flush=True)

@@ -258,3 +258,49 @@ def test_the_pooled_table_scores_each_row_over_the_seeds_of_both_protocols(tmp_p
     assert by_row["dsac"][3] == "-" and by_row["sac"][4] == "3 |"
     assert "| P(a dsac seed beats one of the row's) at 100,000 | seeds |" in lines[2]
     assert lines[4:] and "Pooled over" in learning.report(folder, "hopper-heldout", tmp_path / "out")
+
+
+def write_tensorboard(run, values: dict[int, float], algo="DSAC"):
+    """One process's tensorboard log beside ``run`` as grid_point's SB3 logger writes it: ``train/q_mean`` (and
+    ``train/return_std``, its tenth) dumped at each step of ``values``."""
+    from stable_baselines3.common.logger import configure
+
+    logger = configure(str(run.parent.parent / "tb" / "Humanoid-v4" / f"{algo}_1"), ["tensorboard"])
+    for step, value in values.items():
+        logger.record("train/q_mean", value)
+        logger.record("train/return_std", value / 10)
+        logger.dump(step)
+    logger.close()
+
+
+def test_the_archive_keeps_the_critics_of_every_process_and_collect_adds_them_to_older_records(tmp_path, monkeypatch):
+    import benchmarks.learning as learning
+
+    monkeypatch.setattr(learning, "ARCHIVE", tmp_path / "archive")
+    folder = tmp_path / "logs"
+    run = write_run(folder, "humanoid", "dsac", 0, np.full((10, 10), 70.0))
+    write_tensorboard(run, {step: 1.0 * step for step in range(300, 4000, 300)})  # killed after its checkpoint at 2 000
+    write_tensorboard(run, {step: -1.0 * step for step in range(2000, 6000, 500)})  # resumed there, trained on
+    scalars = learning.critic_scalars(run)
+    # the last value of each 1 000-step span; from 2 000 on the second process's
+    assert scalars["train/q_mean"] == [[900, 900.0], [1800, 1800.0], [2500, -2500.0], [3500, -3500.0],
+                                       [4500, -4500.0], [5500, -5500.0]]  # fmt: skip
+    assert [value for _, value in scalars["train/return_std"]] == [90.0, 180.0, -250.0, -350.0, -450.0, -550.0]
+    sac = write_run(folder, "humanoid", "sac", 0, np.full((10, 10), 70.0))
+    assert learning.critic_scalars(sac) is None  # no log
+    write_tensorboard(sac, {}, algo="SAC")
+    assert learning.critic_scalars(sac) is None  # a log without DSAC's keys
+
+    # an archive record written before the archive kept the critics gets them from the same run's folder
+    learning.main(["collect", "--protocols", "humanoid", "--rows", "dsac", "--seeds", "0", "-f", str(folder)])
+    archived = learning.archive_file("humanoid", "dsac", 0)
+    record = json.loads(archived.read_text())
+    assert record["critic"] == scalars
+    del record["critic"]
+    archived.write_text(json.dumps(record))
+    assert learning.add_missing(folder, "humanoid", "dsac", 0) == ["critic"]
+    assert json.loads(archived.read_text())["critic"] == scalars
+    assert learning.add_missing(folder, "humanoid", "dsac", 0) == []
+    assert learning.critic(None, "humanoid", "dsac", 0) == scalars
+    assert learning.plot_critics(None, "humanoid", tmp_path / "critic.png") and (tmp_path / "critic.png").stat().st_size
+    assert not learning.plot_critics(None, "idp", tmp_path / "none.png")
