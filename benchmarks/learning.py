@@ -22,8 +22,9 @@ its queue, which ``--storage``, ``--study-name`` and ``--join`` share across mac
 A finished run's evaluations are also kept in the repository, in
 ``docs/results/learning_runs/<protocol>/<env>/<row>/seed<seed>.json`` (steps, per-episode returns,
 the training episodes' end steps and returns, DSAC's critics' return mean and std over the run from its
-tensorboard log, and the commit it ran on; ``collect`` copies the finished runs of a folder there). ``report`` and ``run`` read that archive too: a run found there
-counts as finished, so losing ``logs/`` loses no result. A run whose settings are those of another
+tensorboard log, and the commit it ran on; ``collect`` copies the finished runs of a folder there, and
+``--prune-checkpoints`` then removes their checkpoints). ``report`` and ``run`` read that archive too: a run
+found there counts as finished, so losing ``logs/`` loses no result. A run whose settings are those of another
 protocol's row is archived under both names (its JSON's ``archived_from`` names the first).
 
 On the MuJoCo protocols (``final_window``) the report also scores each seed by its mean over the
@@ -39,6 +40,7 @@ import collections
 import functools
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -54,7 +56,14 @@ if str(ROOT) not in sys.path:  # run as ``python benchmarks/learning.py``: the r
     sys.path.insert(0, str(ROOT))
 
 from zoo_scripts.grid import VARIANTS  # noqa: E402
-from zoo_scripts.runner import Run, RunFailed, add_queue_arguments, run_queue, with_repository_on_path  # noqa: E402
+from zoo_scripts.runner import (  # noqa: E402
+    Run,
+    RunFailed,
+    add_queue_arguments,
+    checkpoint_swap,
+    run_queue,
+    with_repository_on_path,
+)
 
 #: The finished runs' evaluations, committed (see the module docstring)
 ARCHIVE = ROOT / "docs" / "results" / "learning_runs"
@@ -594,6 +603,23 @@ def add_missing(folder: Path, protocol: str, row: str, seed: int) -> list[str]:
         record.update((key, fresh[key]) for key in added)
         path.write_text(json.dumps(record) + "\n")
     return added
+
+
+def prune_checkpoint(folder: Path, protocol: str, row: str, seed: int) -> int:
+    """
+    Remove the checkpoint of a finished run whose record is archived (its final model and evaluations stay), the
+    bytes freed: a Humanoid-v4 run's replay buffer makes it 3-6 GB. The run can then no longer be extended to a
+    longer budget from where it ended.
+    """
+    if not (has_final_model(folder, protocol, row, seed) and archive_file(protocol, row, seed).is_file()):
+        return 0
+    checkpoint = run_folder(folder, protocol, row, seed) / "checkpoint"
+    freed = 0
+    for path in (checkpoint, *checkpoint_swap(checkpoint)):
+        if path.is_dir():
+            freed += sum(file.stat().st_size for file in path.rglob("*") if file.is_file())
+            shutil.rmtree(path)
+    return freed
 
 
 def config_file(line: Row, env_id: str) -> str | None:
@@ -1654,6 +1680,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--title", default="Learning benchmark", help="report: the heading of the markdown file")
     parser.add_argument("--preamble", default="", help="report: text under the heading (what ran, on which commit)")
     parser.add_argument("--commit", default=None, help="collect: the commit the runs ran on (default: this checkout's)")
+    parser.add_argument(
+        "--prune-checkpoints",
+        action="store_true",
+        help="collect: then remove the checkpoints of the finished, archived runs (no budget extension from them)",
+    )
     args = parser.parse_args(argv)
     if args.command == "report" and args.page and (args.markdown or args.title != parser.get_default("title")):
         parser.error("--page writes its own file and title: drop --markdown and --title")
@@ -1670,6 +1701,10 @@ def main(argv: list[str] | None = None) -> None:
         for point in todo:
             if archive_file(*point).is_file() and (added := add_missing(folder, *point)):
                 print(f"{', '.join(added)} added to", archive_file(*point))
+        if args.prune_checkpoints:
+            for point in todo:
+                if freed := prune_checkpoint(folder, *point):
+                    print(f"removed the checkpoint of {' '.join(map(str, point))} ({freed / 2**30:.1f} GiB)")
     elif args.command == "run":
         left = [p for p in todo if not is_finished(folder, *p)]
         print(f"{len(todo) - len(left)} of {len(todo)} runs finished; {len(left)} to go on {args.workers} workers", flush=True)

@@ -304,3 +304,27 @@ def test_the_archive_keeps_the_critics_of_every_process_and_collect_adds_them_to
     assert learning.critic(None, "humanoid", "dsac", 0) == scalars
     assert learning.plot_critics(None, "humanoid", tmp_path / "critic.png") and (tmp_path / "critic.png").stat().st_size
     assert not learning.plot_critics(None, "idp", tmp_path / "none.png")
+
+
+def test_collect_prunes_the_checkpoints_of_archived_runs_only(tmp_path, monkeypatch, capsys):
+    import benchmarks.learning as learning
+
+    monkeypatch.setattr(learning, "ARCHIVE", tmp_path / "archive")
+    folder = tmp_path / "logs"
+    results = np.full((10, 10), 70.0)
+    done = write_run(folder, "humanoid", "dsac", 0, results)
+    running = write_run(folder, "humanoid", "sac", 0, results[:4], finished=False)
+    for run in (done, running):
+        (run / "checkpoint").mkdir()
+        (run / "checkpoint" / "replay_buffer.pkl").write_bytes(b"x" * 4096)
+    (done / "checkpoint_old").mkdir()  # a swap a kill interrupted
+    (done / "checkpoint_old" / "model.zip").write_bytes(b"x" * 1024)
+
+    learning.main(["collect", "--protocols", "humanoid", "-f", str(folder)])  # without the flag: kept
+    assert (done / "checkpoint").is_dir()
+    learning.main(["collect", "--protocols", "humanoid", "-f", str(folder), "--prune-checkpoints"])
+    assert not (done / "checkpoint").exists() and not (done / "checkpoint_old").exists()
+    assert (done / "Humanoid-v4.zip").is_file() and (done / "evaluations.npz").is_file()
+    assert (running / "checkpoint" / "replay_buffer.pkl").is_file()  # part-way: its checkpoint is how it resumes
+    assert "removed the checkpoint of humanoid dsac 0 (0.0 GiB)" in capsys.readouterr().out
+    assert learning.prune_checkpoint(folder, "humanoid", "dsac", 0) == 0
