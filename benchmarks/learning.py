@@ -172,7 +172,8 @@ PAPER_HUMANOID: dict[str, Any] = dict(
 PAPER_SWIMMER: dict[str, Any] = dict(
     env="Swimmer-v4", n_timesteps=1_000_000, budgets=(250_000, 500_000, 1_000_000), cost_target=50, **PAPER_CADENCE
 )
-#: Humanoid-v4 at one update per env step: shared by the used-by line's protocol and its nets' row
+#: Humanoid-v4 at one update per env step: shared by the used-by line's protocol and the rows that change one of
+#: its class defaults
 HUMANOID: dict[str, Any] = dict(
     env="Humanoid-v4",
     n_timesteps=250_000,
@@ -183,6 +184,8 @@ HUMANOID: dict[str, Any] = dict(
     final_window=3,
     cost_target=2000,
 )
+#: ... and the used-by line's rows, which those protocols' reports show next to theirs
+HUMANOID_ROWS: tuple[tuple[str, str], ...] = (("humanoid", "dsac"), ("humanoid", "sac"), ("humanoid", "tqc"))
 
 #: Issue 26, item 4: an Optuna study through rl-zoo3 (`-optimize`, the `dsac` sampler, TPE, the median pruner), two
 #: workers sharing one journal storage; its result is kept in :data:`STUDY_FILE`, whose best trial the
@@ -369,7 +372,7 @@ PROTOCOLS: dict[str, Protocol] = {
     ),
     "humanoid-nets": Protocol(
         **HUMANOID,
-        compare_with=(("humanoid", "dsac"), ("humanoid", "sac"), ("humanoid", "tqc")),
+        compare_with=HUMANOID_ROWS,
         rows={
             "dsac-relu-2x256": Row(
                 "dsac",
@@ -385,7 +388,7 @@ PROTOCOLS: dict[str, Protocol] = {
     # schedule's delay halves the actor's work), ~20 for the protocol (6 runs)
     "humanoid-critic": Protocol(
         **HUMANOID,
-        compare_with=(("humanoid", "dsac"), ("humanoid", "sac"), ("humanoid", "tqc")),
+        compare_with=HUMANOID_ROWS,
         rows={
             "dsac-loss-2025": Row(
                 "dsac",
