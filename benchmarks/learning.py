@@ -572,8 +572,8 @@ def folder_record(folder: Path, protocol: str, row: str, seed: int, commit: str)
         episodes = monitor_episodes(run, PROTOCOLS[protocol].n_timesteps, PROTOCOLS[protocol].checkpoint_freq)
     if episodes is not None:
         record["train_episodes"] = episodes
-    if (critic := critic_scalars(run)) is not None:
-        record["critic"] = critic
+    if (scalars := critic_scalars(run)) is not None:
+        record["critic"] = scalars
     return record
 
 
