@@ -530,17 +530,16 @@ def critic_scalars(run: Path) -> dict[str, list[list[float]]] | None:
         accumulator = EventAccumulator(str(path), size_guidance={"scalars": 0})
         accumulator.Reload()
         tags = accumulator.Tags()["scalars"]
-        events = {key: accumulator.Scalars(key) for key in CRITIC_KEYS if key in tags}
-        if any(events.values()):
-            logs.append((min(e[0].wall_time for e in events.values() if e), events))
+        events = {key: accumulator.Scalars(key) for key in CRITIC_KEYS if key in tags}  # a listed tag has events
+        if events:
+            logs.append((min(scalars[0].wall_time for scalars in events.values()), events))
     if not logs:
         return None
     series: dict[str, dict[int, float]] = {key: {} for key in CRITIC_KEYS}
     for _, events in sorted(logs, key=lambda log: log[0]):
         for key, scalars in events.items():
-            if scalars:
-                kept = {step: value for step, value in series[key].items() if step < scalars[0].step}
-                series[key] = kept | {e.step: e.value for e in scalars}
+            kept = {step: value for step, value in series[key].items() if step < scalars[0].step}
+            series[key] = kept | {e.step: e.value for e in scalars}
     result = {}
     for key, values in series.items():
         last = {step // CRITIC_EVERY: (step, value) for step, value in sorted(values.items())}
