@@ -44,9 +44,10 @@ import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -513,13 +514,18 @@ CRITIC_KEYS = ("train/q_mean", "train/return_std")
 CRITIC_EVERY = 1000
 
 
+def logs_critic(protocol: str, row: str) -> bool:
+    """Whether the row's runs log :data:`CRITIC_KEYS` (DSAC's do; SAC's and TQC's have no such keys)."""
+    return PROTOCOLS[protocol].rows[row].algo == "dsac"
+
+
 def critic_scalars(run: Path) -> dict[str, list[list[float]]] | None:
     """
     :data:`CRITIC_KEYS` over a run, ``[[step, value], ...]`` each, from the tensorboard log grid_point writes beside
     the run folder (one event file per process that trained it), the last value logged in each :data:`CRITIC_EVERY`
     span. A process's values replace what an earlier one logged from the step it began at on (an earlier process
     killed after its last checkpoint logged steps that its successor trained again). None when no log holds them
-    (SAC and TQC log no such keys) or tensorboard is not installed.
+    or tensorboard is not installed.
     """
     try:
         from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
@@ -571,7 +577,7 @@ def folder_record(folder: Path, protocol: str, row: str, seed: int, commit: str)
         episodes = monitor_episodes(run, PROTOCOLS[protocol].n_timesteps, PROTOCOLS[protocol].checkpoint_freq)
     if episodes is not None:
         record["train_episodes"] = episodes
-    if (scalars := critic_scalars(run)) is not None:
+    if logs_critic(protocol, row) and (scalars := critic_scalars(run)) is not None:
         record["critic"] = scalars
     return record
 
@@ -595,12 +601,13 @@ def add_missing(folder: Path, protocol: str, row: str, seed: int) -> list[str]:
     """
     path = archive_file(protocol, row, seed)
     record = json.loads(path.read_text())
-    if all(key in record for key in FILLED_KEYS) or not has_final_model(folder, protocol, row, seed):
+    missing = [key for key in FILLED_KEYS if key not in record and (key != "critic" or logs_critic(protocol, row))]
+    if not missing or not has_final_model(folder, protocol, row, seed):
         return []
     fresh = folder_record(folder, protocol, row, seed, record["commit"])
     if fresh["timesteps"] != record["timesteps"] or not np.allclose(fresh["results"], record["results"]):
         return []
-    added = [key for key in FILLED_KEYS if key not in record and key in fresh]
+    added = [key for key in missing if key in fresh]
     if added:
         record.update((key, fresh[key]) for key in added)
         path.write_text(json.dumps(record) + "\n")
@@ -707,28 +714,14 @@ def evaluations(folder: Path, protocol: str, row: str, seed: int) -> tuple[np.nd
     return np.array(record["timesteps"]), np.array(record["results"]).mean(axis=1)
 
 
-def training_episodes(folder: Path, protocol: str, row: str, seed: int) -> dict[str, list[Any]] | None:
-    """A finished run's training episodes (from ``folder``, else the archive); None if not kept."""
+def record_part(folder: Path | None, protocol: str, row: str, seed: int, key: str) -> Any | None:
+    """
+    One part of a finished run's record (from ``folder``, else the archive): ``trace`` (grid_point's records of
+    alpha, V and CPU seconds), ``processes`` (the env step each process began at, its CPU), ``train_episodes`` or
+    ``critic`` (:func:`critic_scalars`); None if the run is unfinished or its record lacks the part.
+    """
     record = run_record(folder, protocol, row, seed)
-    return None if record is None else record.get("train_episodes")
-
-
-def critic(folder: Path | None, protocol: str, row: str, seed: int) -> dict[str, list[list[float]]] | None:
-    """A finished run's :func:`critic_scalars`; None if unfinished or not kept."""
-    record = run_record(folder, protocol, row, seed)
-    return None if record is None else record.get("critic")
-
-
-def trace(folder: Path, protocol: str, row: str, seed: int) -> list[dict[str, Any]] | None:
-    """A finished run's trace (grid_point's records of alpha, V and CPU seconds); None if unfinished or not kept."""
-    record = run_record(folder, protocol, row, seed)
-    return None if record is None else record.get("trace")
-
-
-def processes(folder: Path, protocol: str, row: str, seed: int) -> list[dict[str, Any]] | None:
-    """A finished run's processes (the env step each began at, its CPU); None if unfinished or not recorded."""
-    record = run_record(folder, protocol, row, seed)
-    return None if record is None else record.get("processes")
+    return None if record is None else record.get(key)
 
 
 def cpu_line(folder: Path, protocol: str) -> str:
@@ -739,8 +732,8 @@ def cpu_line(folder: Path, protocol: str) -> str:
     runs: collections.Counter[str] = collections.Counter()
     for source, row, _ in table_rows(protocol):
         for seed in PROTOCOLS[source].seeds:
-            cpus = {f"{p['cpu']}, {p['capability']}, torch {p['torch']}" for p in processes(folder, source, row, seed) or []}
-            runs.update(cpus)
+            processes = record_part(folder, source, row, seed, "processes") or []
+            runs.update({f"{p['cpu']}, {p['capability']}, torch {p['torch']}" for p in processes})
     if not runs:
         return ""
     return (
@@ -822,7 +815,7 @@ def training_scores(folder: Path, protocol: str, row: str) -> tuple[np.ndarray, 
     first = spec.final_window_start
     means, counts = [], []
     for seed in spec.seeds:
-        episodes = training_episodes(folder, protocol, row, seed)
+        episodes = record_part(folder, protocol, row, seed, "train_episodes")
         if episodes:
             ends, returns = np.array(episodes["end_step"]), np.array(episodes["returns"])
             in_window = returns[(ends > first) & (ends <= spec.n_timesteps)]
@@ -1066,16 +1059,52 @@ def median_table(folder: Path, protocol: str) -> str:
     return "\n".join(lines)
 
 
-def plot_curves(folder: Path, protocol: str, path: Path) -> None:
-    """
-    IQM of the evaluation return over seeds at every evaluation, with its 95 % CI band; a row of one finished seed
-    so far is drawn as that seed's curve (its band is the curve itself).
-    """
+def pyplot() -> ModuleType:
+    """matplotlib's pyplot on the file-only Agg backend (imported here: running and collecting do not need it)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def save_figure(fig: Any, path: Path) -> None:
+    """Write a report figure (90 dpi PNG) and free it."""
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    pyplot().close(fig)
+
+
+def seed_lines(
+    folder: Path | None, protocol: str, key: str, colours: Sequence[Any]
+) -> list[tuple[str, str, Any, Any, str | None]]:
+    """
+    For a figure of one line per seed: (source protocol, row, the run's :func:`record_part` ``key``, the row's
+    colour, the row's label on its first line else None) of every finished run of the protocol's table rows that
+    keeps the part, rows in table order.
+    """
+    runs = [
+        (source, row, part)
+        for source, row, _ in table_rows(protocol)
+        for seed in PROTOCOLS[source].seeds
+        if (part := record_part(folder, source, row, seed, key))
+    ]
+    colour = dict(zip(dict.fromkeys(row for _, row, _ in runs), colours, strict=False))
+    lines, labelled = [], set()
+    for source, row, part in runs:
+        lines.append((source, row, part, colour[row], None if row in labelled else row_label(protocol, source, row)))
+        labelled.add(row)
+    return lines
+
+
+def plot_curves(folder: Path, protocol: str, path: Path) -> None:
+    """
+    IQM of the evaluation return over seeds at every evaluation, with its 95 % CI band; a row of one finished seed
+    so far is drawn as that seed's curve (its band is the curve itself).
+    """
+    plt = pyplot()
     spec = PROTOCOLS[protocol]
     budgets = list(range(spec.eval_freq, spec.n_timesteps + 1, spec.eval_freq))
     fig, ax = plt.subplots(figsize=(10, 4.8))
@@ -1097,10 +1126,7 @@ def plot_curves(folder: Path, protocol: str, path: Path) -> None:
     ax.set_ylabel("evaluation return (IQM over seeds)")
     ax.set_title(f"{spec.env}: IQM and 95 % bootstrap CI")
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def cpu_at(records: list[dict[str, Any]], step: float) -> float:
@@ -1123,7 +1149,7 @@ def cost_table(folder: Path, protocol: str) -> str:
     for source, row, _ in table_rows(protocol):
         hours, rates, reached, traced = [], [], [], 0
         for seed in PROTOCOLS[source].seeds:
-            records, run = trace(folder, source, row, seed), evaluations(folder, source, row, seed)
+            records, run = record_part(folder, source, row, seed, "trace"), evaluations(folder, source, row, seed)
             if not records or run is None:
                 continue
             traced += 1
@@ -1189,7 +1215,7 @@ def trace_table(folder: Path, protocol: str) -> str:
     ]
     for source, row, _ in table_rows(protocol):
         for seed in PROTOCOLS[source].seeds:
-            records = [r for r in trace(folder, source, row, seed) or [] if "V" in r]
+            records = [r for r in record_part(folder, source, row, seed, "trace") or [] if "V" in r]
             if not records:
                 continue
             steps = np.array([r["step"] for r in records])
@@ -1228,33 +1254,20 @@ def trace_table(folder: Path, protocol: str) -> str:
 
 def plot_traces(folder: Path, protocol: str, path: Path) -> bool:
     """alpha over env steps for every traced run, and V with the band for the controller's rows; False if none."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    runs = [
-        (source, row, seed, records)
-        for source, row, _ in table_rows(protocol)
-        for seed in PROTOCOLS[source].seeds
-        if (records := trace(folder, source, row, seed))
-    ]
+    plt = pyplot()
+    runs = seed_lines(folder, protocol, "trace", plt.get_cmap("tab10").colors)
     if not runs:
         return False
-    with_v = any("V" in r for *_, records in runs for r in records)
+    with_v = any("V" in r for _, _, records, _, _ in runs for r in records)
     fig, axes = plt.subplots(2 if with_v else 1, 1, figsize=(10, 7 if with_v else 4), sharex=True, squeeze=False)
-    colours = dict(zip(dict.fromkeys(row for _, row, *_ in runs), plt.get_cmap("tab10").colors, strict=False))
-    labelled: set[str] = set()
     bands: dict[tuple[float, float], list[str]] = {}  # the band of each row that logs V: the rows' labels
-    for source, row, _seed, records in runs:
-        label = None if row in labelled else row_label(protocol, source, row)
-        labelled.add(row)
+    for source, row, records, colour, label in runs:
         steps = [r["step"] for r in records]
-        axes[0, 0].plot(steps, [r["alpha"] for r in records], color=colours[row], lw=1, alpha=0.8, label=label)
+        axes[0, 0].plot(steps, [r["alpha"] for r in records], color=colour, lw=1, alpha=0.8, label=label)
         v_records = [r for r in records if "V" in r]
         if with_v and v_records:
             v_steps, v = [r["step"] for r in v_records], [r["V"] for r in v_records]
-            axes[1, 0].plot(v_steps, v, color=colours[row], lw=1, alpha=0.8, label=label)
+            axes[1, 0].plot(v_steps, v, color=colour, lw=1, alpha=0.8, label=label)
             if label is not None:  # once per row
                 bounds = row_controller(source, row)
                 bands.setdefault((bounds["v_low"], bounds["v_high"]), []).append(label)
@@ -1270,10 +1283,7 @@ def plot_traces(folder: Path, protocol: str, path: Path) -> bool:
         axes[1, 0].set_ylabel("V (critic-loss variance, relative)")
         axes[1, 0].legend(fontsize=8, frameon=False)
     axes[-1, 0].set_xlabel("env steps")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path)
     return True
 
 
@@ -1282,28 +1292,15 @@ def plot_critics(folder: Path | None, protocol: str, path: Path) -> bool:
     DSAC's critics over env steps for every run that kept them (:func:`critic_scalars`): the batch-mean return mean
     (``train/q_mean``) and std (``train/return_std``) the critics predict, one line per seed; False if none.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    runs = [
-        (source, row, scalars)
-        for source, row, _ in table_rows(protocol)
-        for seed in PROTOCOLS[source].seeds
-        if (scalars := critic(folder, source, row, seed))
-    ]
+    plt = pyplot()
+    runs = seed_lines(folder, protocol, "critic", plt.get_cmap("tab10").colors)
     if not runs:
         return False
     fig, axes = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
-    colours = dict(zip(dict.fromkeys(row for _, row, _ in runs), plt.get_cmap("tab10").colors, strict=False))
-    labelled: set[str] = set()
-    for source, row, scalars in runs:
-        label = None if row in labelled else row_label(protocol, source, row)
-        labelled.add(row)
+    for _, _, scalars, colour, label in runs:
         for ax, key in zip(axes, CRITIC_KEYS, strict=True):
             steps, values = zip(*scalars[key], strict=True) if scalars.get(key) else ((), ())
-            ax.plot(steps, values, color=colours[row], lw=1, alpha=0.8, label=label)
+            ax.plot(steps, values, color=colour, lw=1, alpha=0.8, label=label)
     axes[0].set_yscale("symlog", linthresh=100.0)
     axes[0].set_ylabel("critics' mean return (train/q_mean)")
     axes[0].axhline(0.0, color="grey", lw=0.5)
@@ -1312,10 +1309,7 @@ def plot_critics(folder: Path | None, protocol: str, path: Path) -> bool:
     axes[1].set_yscale("log")
     axes[1].set_ylabel("critics' return std (train/return_std)")
     axes[1].set_xlabel("env steps")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path)
     return True
 
 

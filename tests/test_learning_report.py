@@ -290,6 +290,8 @@ def test_the_archive_keeps_the_critics_of_every_process_and_collect_adds_them_to
     assert learning.critic_scalars(sac) is None  # no log
     write_tensorboard(sac, {}, algo="SAC")
     assert learning.critic_scalars(sac) is None  # a log without DSAC's keys
+    assert not learning.logs_critic("humanoid", "sac")
+    assert "critic" not in learning.folder_record(folder, "humanoid", "sac", 0, "")  # SAC's log is not read
 
     # an archive record written before the archive kept the critics gets them from the same run's folder
     learning.main(["collect", "--protocols", "humanoid", "--rows", "dsac", "--seeds", "0", "-f", str(folder)])
@@ -301,7 +303,7 @@ def test_the_archive_keeps_the_critics_of_every_process_and_collect_adds_them_to
     assert learning.add_missing(folder, "humanoid", "dsac", 0) == ["critic"]
     assert json.loads(archived.read_text())["critic"] == scalars
     assert learning.add_missing(folder, "humanoid", "dsac", 0) == []
-    assert learning.critic(None, "humanoid", "dsac", 0) == scalars
+    assert learning.record_part(None, "humanoid", "dsac", 0, "critic") == scalars
     assert learning.plot_critics(None, "humanoid", tmp_path / "critic.png") and (tmp_path / "critic.png").stat().st_size
     assert not learning.plot_critics(None, "idp", tmp_path / "none.png")
 
