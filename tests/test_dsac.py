@@ -128,6 +128,7 @@ def test_train_logs_the_sb3_keys(silent_logger):
         assert key in logged, key
     assert logged["train/n_updates"] == 4
     assert logged["train/return_std"] > 0
+    assert 0 < logged["train/return_std_min"] <= logged["train/return_std"]
     assert np.isfinite(logged["train/q_mean"])
     # The update statistics a controller reads: one value per gradient step
     assert len(model.update_stats.critic_loss) == 4

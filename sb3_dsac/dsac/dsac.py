@@ -631,7 +631,8 @@ class DSAC(OffPolicyAlgorithm):
             tau_b = self.tau if self.tau_b is None else self.tau_b
             self.return_std_bar.copy_(update_running_std(self.return_std_bar, std, tau_b))
         critic_loss = self.returns.loss(out, next_out, target, self.return_std_bar)
-        return critic_loss, CriticStats(critic_loss.detach(), std.square().mean(), std.mean(), mean.mean(), ent_coef[0])
+        stats = CriticStats(critic_loss.detach(), std.square().mean(), std.mean(), std.min(), mean.mean(), ent_coef[0])
+        return critic_loss, stats
 
     def _actor_loss(self, log_prob: th.Tensor, out_pi: th.Tensor, ent_coef: th.Tensor) -> th.Tensor:
         """``mean(alpha log pi(a|s) - value(s, a))`` with ``a ~ pi(s)``, the value read from the critics' output ``out_pi``."""
@@ -706,6 +707,7 @@ class DSAC(OffPolicyAlgorithm):
         self.logger.record("train/ent_coef", float(np.mean(stats.ent_coef)))
         self.logger.record("train/critic_loss", float(np.mean(stats.critic_loss)))
         self.logger.record("train/return_std", float(np.mean(stats.return_std)))
+        self.logger.record("train/return_std_min", float(np.min(stats.return_std_min)))
         self.logger.record("train/q_mean", float(np.mean(stats.q_mean)))
         self.logger.record("train/target_entropy", self.temperature.target_entropy)
         if actor_stats is not None:
@@ -809,6 +811,9 @@ class CriticStats(NamedTuple):
     #: Batch mean of the predicted return variance (mean over the critics)
     return_variance: th.Tensor
     return_std: th.Tensor
+    #: The smallest std any critic predicted in the batch: where DSAC-T's variance-weighted loss weighs one
+    #: sample most, by ``(sigma_bar^2 + eps) / (sigma^2 + eps)``
+    return_std_min: th.Tensor
     q_mean: th.Tensor
     ent_coef: th.Tensor
 
