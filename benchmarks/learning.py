@@ -508,8 +508,9 @@ def monitor_episodes(run: Path, n_timesteps: int, checkpoint_freq: int) -> dict[
 
 
 #: DSAC's training scalars (SB3 logger keys) that the archive keeps from a run's tensorboard log: the critics'
-#: batch-mean return mean and std, where a diverging critic shows first
-CRITIC_KEYS = ("train/q_mean", "train/return_std")
+#: batch-mean return mean and std, where a diverging critic shows first, and the batch's smallest std (logged
+#: since c05ea95; the sample the "dsac-t" loss weighs most)
+CRITIC_KEYS = ("train/q_mean", "train/return_std", "train/return_std_min")
 #: ... one value per this many env steps, the last logged in each span (the trace's cadence)
 CRITIC_EVERY = 1000
 
@@ -548,6 +549,8 @@ def critic_scalars(run: Path) -> dict[str, list[list[float]]] | None:
             series[key] = kept | {e.step: e.value for e in scalars}
     result = {}
     for key, values in series.items():
+        if not values:  # a key the run's DSAC did not log yet
+            continue
         last = {step // CRITIC_EVERY: (step, value) for step, value in sorted(values.items())}
         result[key] = [[step, float(f"{value:.5g}")] for step, value in last.values()]
     return result
@@ -1290,17 +1293,23 @@ def plot_traces(folder: Path, protocol: str, path: Path) -> bool:
 def plot_critics(folder: Path | None, protocol: str, path: Path) -> bool:
     """
     DSAC's critics over env steps for every run that kept them (:func:`critic_scalars`): the batch-mean return mean
-    (``train/q_mean``) and std (``train/return_std``) the critics predict, one line per seed; False if none.
+    (``train/q_mean``) and std (``train/return_std``) the critics predict, one line per seed, and dotted the batch's
+    smallest std where the run logged it; False if none.
     """
     plt = pyplot()
     runs = seed_lines(folder, protocol, "critic", plt.get_cmap("tab10").colors)
     if not runs:
         return False
     fig, axes = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
+    with_min = False
     for _, _, scalars, colour, label in runs:
-        for ax, key in zip(axes, CRITIC_KEYS, strict=True):
+        for ax, key in zip(axes, CRITIC_KEYS[:2], strict=True):
             steps, values = zip(*scalars[key], strict=True) if scalars.get(key) else ((), ())
             ax.plot(steps, values, color=colour, lw=1, alpha=0.8, label=label)
+        if scalars.get("train/return_std_min"):
+            with_min = True
+            steps, values = zip(*scalars["train/return_std_min"], strict=True)
+            axes[1].plot(steps, values, ":", color=colour, lw=1, alpha=0.8)
     axes[0].set_yscale("symlog", linthresh=100.0)
     axes[0].set_ylabel("critics' mean return (train/q_mean)")
     axes[0].axhline(0.0, color="grey", lw=0.5)
@@ -1308,6 +1317,8 @@ def plot_critics(folder: Path | None, protocol: str, path: Path) -> bool:
     axes[0].set_title(f"{PROTOCOLS[protocol].env}: DSAC's critics, batch means over each logging span, every seed")
     axes[1].set_yscale("log")
     axes[1].set_ylabel("critics' return std (train/return_std)")
+    if with_min:
+        axes[1].set_title("dotted: the smallest std in the batch (train/return_std_min)", fontsize=9)
     axes[1].set_xlabel("env steps")
     save_figure(fig, path)
     return True

@@ -260,15 +260,18 @@ def test_the_pooled_table_scores_each_row_over_the_seeds_of_both_protocols(tmp_p
     assert lines[4:] and "Pooled over" in learning.report(folder, "hopper-heldout", tmp_path / "out")
 
 
-def write_tensorboard(run, values: dict[int, float], algo="DSAC"):
+def write_tensorboard(run, values: dict[int, float], algo="DSAC", with_min=False):
     """One process's tensorboard log beside ``run`` as grid_point's SB3 logger writes it: ``train/q_mean`` (and
-    ``train/return_std``, its tenth) dumped at each step of ``values``."""
+    ``train/return_std``, its tenth, and with ``with_min`` ``train/return_std_min``, its hundredth) dumped at each
+    step of ``values``."""
     from stable_baselines3.common.logger import configure
 
     logger = configure(str(run.parent.parent / "tb" / "Humanoid-v4" / f"{algo}_1"), ["tensorboard"])
     for step, value in values.items():
         logger.record("train/q_mean", value)
         logger.record("train/return_std", value / 10)
+        if with_min:
+            logger.record("train/return_std_min", value / 100)
         logger.dump(step)
     logger.close()
 
@@ -280,12 +283,17 @@ def test_the_archive_keeps_the_critics_of_every_process_and_collect_adds_them_to
     folder = tmp_path / "logs"
     run = write_run(folder, "humanoid", "dsac", 0, np.full((10, 10), 70.0))
     write_tensorboard(run, {step: 1.0 * step for step in range(300, 4000, 300)})  # killed after its checkpoint at 2 000
-    write_tensorboard(run, {step: -1.0 * step for step in range(2000, 6000, 500)})  # resumed there, trained on
+    # resumed there by a DSAC that logs the batch's smallest std, trained on
+    write_tensorboard(run, {step: -1.0 * step for step in range(2000, 6000, 500)}, with_min=True)
     scalars = learning.critic_scalars(run)
     # the last value of each 1 000-step span; from 2 000 on the second process's
     assert scalars["train/q_mean"] == [[900, 900.0], [1800, 1800.0], [2500, -2500.0], [3500, -3500.0],
                                        [4500, -4500.0], [5500, -5500.0]]  # fmt: skip
     assert [value for _, value in scalars["train/return_std"]] == [90.0, 180.0, -250.0, -350.0, -450.0, -550.0]
+    assert scalars["train/return_std_min"] == [[2500, -25.0], [3500, -35.0], [4500, -45.0], [5500, -55.0]]
+    older = write_run(folder, "humanoid", "dsac", 1, np.full((10, 10), 70.0))
+    write_tensorboard(older, {1000: 5.0})
+    assert set(learning.critic_scalars(older)) == {"train/q_mean", "train/return_std"}  # as archived before
     sac = write_run(folder, "humanoid", "sac", 0, np.full((10, 10), 70.0))
     assert learning.critic_scalars(sac) is None  # no log
     write_tensorboard(sac, {}, algo="SAC")
