@@ -257,3 +257,25 @@ def test_sigusr1_asks_a_running_grid_point_for_a_checkpoint_that_resumes_exactly
     assert rerun.returncode == 0, rerun.stdout[-3000:]
     assert f"Resuming Pendulum-v1 dsac seed 0 at {asked[0]} steps" in rerun.stdout
     assert_same_run(outcome(run), uninterrupted)
+    evaluations = np.load(run / "evaluations.npz")
+    best = evaluations["timesteps"][np.argmax(evaluations["results"].mean(axis=1))]  # the first best, as EvalCallback
+    assert load_from_zip_file(run / "best_model.zip")[0]["num_timesteps"] == best
+
+
+def test_a_resumed_run_keeps_its_evaluations_to_the_checkpoint_and_their_best_return(tmp_path):
+    """Without the best return, the first evaluation after a resume replaced ``best_model.zip`` however it scored."""
+    import gymnasium as gym
+    from stable_baselines3.common.callbacks import EvalCallback
+
+    from zoo_scripts.grid_point import restore_evaluations
+
+    results = np.array([[-900.0, -700.0], [-300.0, -100.0], [-500.0, -500.0], [-50.0, -50.0]])
+    np.savez(tmp_path / "evaluations.npz", timesteps=[100, 200, 300, 400], results=results, ep_lengths=np.ones((4, 2)))
+    evaluation = EvalCallback(gym.make("Pendulum-v1"), eval_freq=100)
+    restore_evaluations(evaluation, tmp_path / "evaluations.npz", num_timesteps=350)  # the checkpoint's step
+    assert evaluation.evaluations_timesteps == [100, 200, 300]
+    assert evaluation.evaluations_results == results[:3].tolist() and len(evaluation.evaluations_length) == 3
+    assert evaluation.best_mean_reward == -200.0 and evaluation.last_mean_reward == -500.0
+    fresh = EvalCallback(gym.make("Pendulum-v1"), eval_freq=100)
+    restore_evaluations(fresh, tmp_path / "evaluations.npz", num_timesteps=50)  # before the first evaluation
+    assert fresh.evaluations_timesteps == [] and fresh.best_mean_reward == -np.inf

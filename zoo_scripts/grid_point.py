@@ -269,11 +269,7 @@ def main() -> None:
         model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
         evaluation.n_calls = model.num_timesteps // model.n_envs  # it evaluates every eval_freq calls of step()
         if (save_path / "evaluations.npz").is_file():
-            saved = np.load(save_path / "evaluations.npz")
-            keep = saved["timesteps"] <= model.num_timesteps  # the steps after the checkpoint are redone
-            evaluation.evaluations_timesteps = saved["timesteps"][keep].tolist()
-            evaluation.evaluations_results = saved["results"][keep].tolist()
-            evaluation.evaluations_length = saved["ep_lengths"][keep].tolist()
+            restore_evaluations(evaluation, save_path / "evaluations.npz", model.num_timesteps)
         print(f"Resuming {args.env} {args.variant} seed {args.seed} at {model.num_timesteps} steps", flush=True)
     remaining = args.n_timesteps - model.num_timesteps
     saved_trace = checkpoint / "trace.json"
@@ -286,6 +282,21 @@ def main() -> None:
     model.learn(remaining, callback=callbacks, reset_num_timesteps=not resuming, tb_log_name=spec["algo"].upper())
     trace.save(save_path / "trace.json")
     manager.save_trained_model(model)
+
+
+def restore_evaluations(evaluation: EvalCallback, path: Path, num_timesteps: int) -> None:
+    """
+    Put back a resumed run's evaluations up to its checkpoint (the later ones are redone) and the best mean return
+    among them, so that ``best_model.zip`` is replaced only by a better evaluation, as without the interruption.
+    """
+    saved = np.load(path)
+    keep = saved["timesteps"] <= num_timesteps
+    evaluation.evaluations_timesteps = saved["timesteps"][keep].tolist()
+    evaluation.evaluations_results = saved["results"][keep].tolist()
+    evaluation.evaluations_length = saved["ep_lengths"][keep].tolist()
+    if keep.any():
+        means = saved["results"][keep].mean(axis=1)
+        evaluation.best_mean_reward, evaluation.last_mean_reward = float(means.max()), float(means[-1])
 
 
 if __name__ == "__main__":
