@@ -22,7 +22,8 @@ its queue, which ``--storage``, ``--study-name`` and ``--join`` share across mac
 A finished run's evaluations are also kept in the repository, in
 ``docs/results/learning_runs/<protocol>/<env>/<row>/seed<seed>.json`` (steps, per-episode returns,
 the training episodes' end steps and returns, DSAC's critics' return mean and std over the run from its
-tensorboard log, and the commit it ran on; ``collect`` copies the finished runs of a folder there, and
+tensorboard log, and the commit it ran on, which grid_point records; ``collect`` copies the finished runs of a
+folder there (``--commit`` labels those whose traces recorded no commit), and
 ``--prune-checkpoints`` then removes their checkpoints). ``report`` and ``run`` read that archive too: a run
 found there counts as finished, so losing ``logs/`` loses no result. A run whose settings are those of another
 protocol's row is archived under both names (its JSON's ``archived_from`` names the first).
@@ -62,6 +63,7 @@ from zoo_scripts.runner import (  # noqa: E402
     RunFailed,
     add_queue_arguments,
     checkpoint_swap,
+    code_commit,
     run_queue,
     with_repository_on_path,
 )
@@ -466,9 +468,24 @@ def point_status(folder: Path, protocol: str, row: str, seed: int) -> str:
     return point_run(folder, protocol, row, seed).status()
 
 
-def current_commit() -> str:
-    result = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
-    return result.stdout.strip() or "unknown"
+def run_commit(folder: Path, protocol: str, row: str, seed: int, given: str | None = None) -> str:
+    """
+    The commit a finished run in ``folder`` is archived under: the one its processes ran (grid_point records each
+    process's), which ``given`` (``collect --commit``) must be one of; for a run whose trace recorded none (written
+    before grid_point did) ``given``, else this checkout's. A run whose processes ran on several commits (resumed
+    on other code) needs ``given``: which one labels it is for whoever resumed it to say.
+    """
+    trace = run_folder(folder, protocol, row, seed) / "trace.json"
+    processes = json.loads(trace.read_text()).get("processes", []) if trace.is_file() else []
+    recorded = list(dict.fromkeys(process["commit"] for process in processes if "commit" in process))
+    where = f"{protocol} {row} seed {seed}: its processes ran on {', '.join(recorded)}"
+    if given is not None:
+        if recorded and given not in recorded:
+            raise RunFailed(f"{where}, not on {given} (--commit)")
+        return given
+    if len(recorded) > 1:
+        raise RunFailed(f"{where}: name the one to archive it under with --commit")
+    return recorded[0] if recorded else code_commit()
 
 
 def monitor_episodes(run: Path, n_timesteps: int, checkpoint_freq: int) -> dict[str, list[Any]] | None:
@@ -585,11 +602,12 @@ def folder_record(folder: Path, protocol: str, row: str, seed: int, commit: str)
     return record
 
 
-def archive_run(folder: Path, protocol: str, row: str, seed: int, commit: str) -> Path:
-    """Write a finished run's :func:`folder_record` into the archive as JSON."""
+def archive_run(folder: Path, protocol: str, row: str, seed: int, commit: str | None = None) -> Path:
+    """Write a finished run's :func:`folder_record` into the archive as JSON, under its :func:`run_commit`."""
+    record = folder_record(folder, protocol, row, seed, run_commit(folder, protocol, row, seed, commit))
     path = archive_file(protocol, row, seed)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(folder_record(folder, protocol, row, seed, commit)) + "\n")
+    path.write_text(json.dumps(record) + "\n")
     return path
 
 
@@ -665,13 +683,12 @@ def run_points(folder: Path, todo: list[tuple[str, str, int]], args: argparse.Na
     one that finishes; the keys of the runs that failed.
     """
     runs = [point_run(folder, *point) for point in todo]
-    commit = current_commit()
     return run_queue(
         args,
         [run for run in runs if not run.finished],
         dict(runner="learning"),
         resolve=lambda key: point_run(folder, *point_of(key)),
-        on_finished=lambda run: print("archived", archive_run(folder, *point_of(run.key), commit), flush=True),
+        on_finished=lambda run: print("archived", archive_run(folder, *point_of(run.key)), flush=True),
     )
 
 
@@ -1686,7 +1703,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--markdown", default=None, help="report: also write the tables to <output>/<this name>")
     parser.add_argument("--title", default="Learning benchmark", help="report: the heading of the markdown file")
     parser.add_argument("--preamble", default="", help="report: text under the heading (what ran, on which commit)")
-    parser.add_argument("--commit", default=None, help="collect: the commit the runs ran on (default: this checkout's)")
+    parser.add_argument(
+        "--commit", default=None, help="collect: the commit the runs ran on (default: the one they recorded, else HEAD)"
+    )
     parser.add_argument(
         "--prune-checkpoints",
         action="store_true",
@@ -1703,7 +1722,10 @@ def main(argv: list[str] | None = None) -> None:
     elif args.command == "collect":
         found = [p for p in todo if has_final_model(folder, *p) and not archive_file(*p).is_file()]
         for point in found:
-            print("archived", archive_run(folder, *point, args.commit or current_commit()))
+            try:
+                print("archived", archive_run(folder, *point, args.commit))
+            except RunFailed as error:
+                raise SystemExit(f"collect: {error}") from None
         print(f"{len(found)} runs archived")
         for point in todo:
             if archive_file(*point).is_file() and (added := add_missing(folder, *point)):

@@ -121,6 +121,39 @@ def test_a_finished_run_is_archived_and_still_counts_when_its_folder_is_gone(tmp
     assert json.loads(archived.read_text())["commit"] == "abc1234"
 
 
+def test_a_run_is_archived_under_the_commit_its_processes_ran(tmp_path, monkeypatch):
+    """The label comes from the run (grid_point records each process's commit), not from whoever collects it."""
+    import benchmarks.learning as learning
+
+    monkeypatch.setattr(learning, "ARCHIVE", tmp_path / "archive")
+    folder = tmp_path / "logs"
+    results = np.full((10, 10), 500.0)
+
+    def trained_on(seed, *commits):
+        run = write_run(folder, "idp", "dsac", seed, results)
+        processes = [dict(step=25_000 * i, cpu="test", capability="AVX2", torch="2", commit=c) for i, c in enumerate(commits)]
+        (run / "trace.json").write_text(json.dumps(dict(records=[], train_episodes={}, processes=processes)))
+
+    def collect(seed, *commit):
+        learning.main(["collect", "--protocols", "idp", "--seeds", str(seed), "-f", str(folder), *commit])
+        return json.loads(learning.archive_file("idp", "dsac", seed).read_text())["commit"]
+
+    trained_on(0, "1234abc", "1234abc")
+    assert collect(0) == "1234abc"  # not this checkout's
+    trained_on(1, "1234abc")
+    with pytest.raises(SystemExit, match=r"idp dsac seed 1: its processes ran on 1234abc, not on 9999999 \(--commit\)"):
+        collect(1, "--commit", "9999999")
+    assert not learning.archive_file("idp", "dsac", 1).exists()
+    # resumed on other code: which commit labels it is for whoever resumed it to say, among those it ran
+    trained_on(2, "1234abc", "5678def")
+    with pytest.raises(SystemExit, match=r"ran on 1234abc, 5678def: name the one to archive it under with --commit"):
+        collect(2)
+    assert collect(2, "--commit", "5678def") == "5678def"
+    # a trace written before grid_point recorded commits: --commit as before
+    write_run(folder, "idp", "dsac", 3, results)
+    assert collect(3, "--commit", "abc1234") == "abc1234"
+
+
 def test_list_says_how_far_a_stopped_run_got_and_where_it_resumes(tmp_path, monkeypatch, capsys):
     from stable_baselines3 import SAC
 

@@ -184,5 +184,7 @@ def test_a_resumed_run_keeps_its_cpu_seconds_and_every_training_episode(tmp_path
     assert 0 < trace["records"][-1]["alpha"] < 1  # alpha learned from 1.0
     # each process, with the step it began at; the second began at the checkpoint, not where the first stopped
     from zoo_scripts.grid_point import machine
+    from zoo_scripts.runner import code_commit
 
-    assert trace["processes"] == [dict(step=0, **machine()), dict(step=400, **machine())]
+    this = dict(**machine(), commit=code_commit())  # the archive's label (collect takes it from here)
+    assert trace["processes"] == [dict(step=0, **this), dict(step=400, **this)]

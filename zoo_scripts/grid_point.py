@@ -26,7 +26,8 @@ processes before a resume count up to their checkpoint), alpha, and with an alph
 epoch, ``V`` and whether ``V`` was in the band; and every training episode's end step and return. Each
 process that trains the run (the first and every resume) adds the env step it starts at and the CPU it runs on
 (:func:`machine`): torch's kernels may round otherwise on another CPU, so a run resumed elsewhere is a valid run
-of its seed but not the path the uninterrupted one would take.
+of its seed but not the path the uninterrupted one would take. It also adds the commit of the code it runs, the
+label the learning archive gives the run.
 """
 
 import argparse
@@ -46,7 +47,7 @@ from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 
 from zoo_scripts.grid import VARIANTS, run_dir
 from zoo_scripts.run_state import RUN_STATE, restore_run_state, save_run_state
-from zoo_scripts.runner import checkpoint_swap, complete_checkpoint
+from zoo_scripts.runner import checkpoint_swap, code_commit, complete_checkpoint
 
 
 def machine() -> dict[str, str]:
@@ -75,9 +76,9 @@ class RunTrace(BaseCallback):
     ``records``: one every ``trace_freq`` env steps, at the end of a rollout (``step``, ``cpu_seconds``,
     ``alpha``; with an alpha controller also its ``epoch``, ``V`` and ``in_band``). ``train_episodes``:
     the env step at which each training episode ended and its return (Monitor's, unscaled), from every
-    env. ``processes``: for each process that trained the run, the env step it started at and its
-    :func:`machine`. ``saved`` is the trace of the processes before (up to their checkpoint); CPU seconds
-    continue from its last record.
+    env. ``processes``: for each process that trained the run, the env step it started at, its
+    :func:`machine` and the commit of its code (:func:`~zoo_scripts.runner.code_commit`). ``saved`` is the
+    trace of the processes before (up to their checkpoint); CPU seconds continue from its last record.
     """
 
     def __init__(self, trace_freq: int, saved: dict[str, Any] | None = None):
@@ -93,7 +94,7 @@ class RunTrace(BaseCallback):
         self.cpu_start = time.process_time()
 
     def _on_training_start(self) -> None:
-        self.processes.append(dict(step=int(self.num_timesteps), **machine()))
+        self.processes.append(dict(step=int(self.num_timesteps), **machine(), commit=code_commit()))
 
     def _on_step(self) -> bool:
         for info in self.locals.get("infos", ()):

@@ -57,6 +57,18 @@ def with_repository_on_path() -> dict[str, str]:
     return dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
 
 
+def code_commit() -> str:
+    """
+    The commit of this checkout's code (its short hash, ``+modified`` where tracked files differ from it), the
+    label of the runs it trains; ``unknown`` outside a git checkout.
+    """
+    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    if head.returncode != 0 or not head.stdout.strip():
+        return "unknown"
+    modified = subprocess.run(["git", "-C", str(ROOT), "diff", "--quiet", "HEAD", "--"], capture_output=True)
+    return head.stdout.strip() + ("+modified" if modified.returncode else "")
+
+
 def checkpoint_swap(checkpoint: Path) -> tuple[Path, Path]:
     """
     Where grid_point writes a run's next checkpoint (``<checkpoint>_new``) and where it moves the previous one
