@@ -6,6 +6,7 @@ import torch as th
 from sb3_dsac.common.distribution import SoftTDTarget, update_running_std
 from sb3_dsac.common.gaussian import (
     LOSS_EPS,
+    GaussianReturns,
     clip_target_sample,
     gaussian_critic_loss,
     gaussian_critic_loss_2025,
@@ -221,3 +222,44 @@ def test_the_critic_loss_choice_is_saved_and_loaded(tmp_path):
     loaded = DSAC.load(tmp_path / "model.zip")
     assert loaded.critic_loss == "dsac-t-2025" and loaded.returns.loss_fn is loss_2025
     assert loaded.tau_b is None and loaded.tau == 0.02
+
+
+def learned_return(critic_loss: str, gamma: float, steps: int = 3000, batch: int = 256) -> tuple[float, float]:
+    """
+    The mean and std one critic learns on a one-state chain with rewards ``1 + N(0, 1)`` and no end, trained as
+    DSAC trains it (sampled targets from a Polyak target, ``sigma_bar``, the 3-sigma clips), from free parameters.
+    """
+    th.manual_seed(0)
+    returns = GaussianReturns(critic_loss=critic_loss)
+    params = th.nn.Parameter(th.tensor([[0.0, 0.5]]))  # (mu, raw) of one critic
+    target = params.detach().clone()
+    optimizer = th.optim.Adam([params], lr=1e-2)
+    std_bar = th.tensor([-1.0])
+    for _ in range(steps):
+        out = params.expand(batch, 1, 2)
+        std_bar = update_running_std(std_bar, returns.moments(out)[1], tau_b=0.005)
+        td = SoftTDTarget(1.0 + th.randn(batch, 1), th.full((batch, 1), gamma), th.zeros(batch, 1))
+        loss = returns.loss(out, target.expand(batch, 1, 2), td, std_bar)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        target.lerp_(params.detach(), 0.05)
+    mean, std = returns.moments(params.detach())
+    return mean.item(), std.item()
+
+
+def test_the_papers_loss_learns_the_returns_std_and_the_2025_loss_a_damped_one():
+    """
+    The distributional Bellman fixpoint on a chain whose return has mean 1 / (1 - gamma) and variance
+    Var(r) / (1 - gamma^2): the paper's std term settles at sigma^2 = E[(mu - yhat)^2] = Var(r) + gamma^2 c sigma^2
+    (c = 0.995, the variance of a standard normal clipped to +-3), the 2025 one below its Huber threshold at half
+    that, sigma^2 = Var(r) / (2 - gamma^2 c): a std that tracks one step's noise, not the return's.
+    """
+    gamma, c = 0.9, 0.995
+    mean, std = learned_return("dsac-t", gamma)
+    assert mean == pytest.approx(1 / (1 - gamma), rel=0.01)
+    assert std == pytest.approx((1 / (1 - gamma**2 * c)) ** 0.5, rel=0.04)  # 2.27; the 3-sigma_bar clip takes ~1 %
+    mean, std_2025 = learned_return("dsac-t-2025", gamma)
+    assert mean == pytest.approx(1 / (1 - gamma), rel=0.01)
+    assert std_2025 == pytest.approx((1 / (2 - gamma**2 * c)) ** 0.5, rel=0.1)  # 0.92; its tighter clip takes ~7 %
+    assert std_2025 < 0.45 * std

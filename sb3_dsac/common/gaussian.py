@@ -132,7 +132,9 @@ def gaussian_critic_loss_2025(
 
     so that ``dL/dmu = r clamp(mu - y_q, -delta, delta)`` and
     ``dL/dsigma = r (sigma^2 - H(mu - yhat)) / (sigma + eps)`` per sample (divided by the batch size).
-    Below ``delta`` the std term settles where ``sigma^2 = E[(mu - yhat)^2] / 2``.
+    Below ``delta`` the std term settles where ``sigma^2 = E[(mu - yhat)^2] / 2``, half the paper's loss's
+    fixpoint: on a chain of i.i.d. rewards ``sigma^2 = Var(r) / (2 - gamma^2)`` instead of the return's
+    ``Var(r) / (1 - gamma^2)``, a std 7x smaller at ``gamma = 0.99`` (docs: "What one update computes").
 
     :param mean: Online critics' means, ``(batch, n_critics)``
     :param std: Online critics' standard deviations, ``(batch, n_critics)``
