@@ -19,6 +19,7 @@ extensions = [
     "sphinx.ext.autodoc",
     "sphinx.ext.autosummary",
     "sphinx.ext.mathjax",
+    "sphinx-mathjax-offline",  # MathJax ships with the built site: the formulas render offline too
     "sphinx.ext.intersphinx",
     "sphinx.ext.viewcode",
     "myst_parser",
