@@ -468,17 +468,16 @@ def point_status(folder: Path, protocol: str, row: str, seed: int) -> str:
     return point_run(folder, protocol, row, seed).status()
 
 
-def run_commit(folder: Path, protocol: str, row: str, seed: int, given: str | None = None) -> str:
+def run_commit(processes: list[dict[str, Any]], run: str, given: str | None = None) -> str:
     """
-    The commit a finished run in ``folder`` is archived under: the one its processes ran (grid_point records each
-    process's), which ``given`` (``collect --commit``) must be one of; for a run whose trace recorded none (written
-    before grid_point did) ``given``, else this checkout's. A run whose processes ran on several commits (resumed
-    on other code) needs ``given``: which one labels it is for whoever resumed it to say.
+    The commit a finished run is archived under, from its trace's ``processes`` (grid_point records each
+    process's commit): the one they ran, which ``given`` (``collect --commit``) must be one of; for a run whose
+    trace recorded none (written before grid_point did) ``given``, else this checkout's. A run whose processes ran
+    on several commits (resumed on other code) needs ``given``: which one labels it is for whoever resumed it to
+    say. ``run`` names the run in the errors.
     """
-    trace = run_folder(folder, protocol, row, seed) / "trace.json"
-    processes = json.loads(trace.read_text()).get("processes", []) if trace.is_file() else []
     recorded = list(dict.fromkeys(process["commit"] for process in processes if "commit" in process))
-    where = f"{protocol} {row} seed {seed}: its processes ran on {', '.join(recorded)}"
+    where = f"{run}: its processes ran on {', '.join(recorded)}"
     if given is not None:
         if recorded and given not in recorded:
             raise RunFailed(f"{where}, not on {given} (--commit)")
@@ -604,7 +603,8 @@ def folder_record(folder: Path, protocol: str, row: str, seed: int, commit: str)
 
 def archive_run(folder: Path, protocol: str, row: str, seed: int, commit: str | None = None) -> Path:
     """Write a finished run's :func:`folder_record` into the archive as JSON, under its :func:`run_commit`."""
-    record = folder_record(folder, protocol, row, seed, run_commit(folder, protocol, row, seed, commit))
+    record = folder_record(folder, protocol, row, seed, commit="")  # labelled from the processes it read
+    record["commit"] = run_commit(record.get("processes", []), f"{protocol} {row} seed {seed}", commit)
     path = archive_file(protocol, row, seed)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(record) + "\n")
