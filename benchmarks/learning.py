@@ -155,6 +155,22 @@ HOPPER: dict[str, Any] = dict(
     final_window=3,
 )
 
+#: InvertedDoublePendulum-v4's env, budget, seeds and cadence: shared by its learning benchmark and the critic-loss rows
+IDP: dict[str, Any] = dict(
+    env="InvertedDoublePendulum-v4",
+    n_timesteps=50_000,
+    seeds=tuple(range(5)),
+    eval_freq=5000,
+    eval_episodes=10,
+    budgets=(20_000, 30_000, 50_000),
+    final_window=3,
+)
+#: The July-2025 critic loss switched alone on a preset (the evidence, with ablation-hopper's and humanoid-critic's
+#: rows, for the critic-loss default)
+LOSS_2025_ROWS: dict[str, Row] = {
+    "dsac-loss-2025": Row("dsac", {"critic_loss": "dsac-t-2025"}, "DSAC, rl-zoo3 preset, the July-2025 critic loss")
+}
+
 #: The paper's Table 2 preset of ``hyperparams/dsac.yml`` (6 envs, one update per rollout step of all six) as shipped,
 #: with its exponential variance-adaptive controller, and the DSAC-T baseline (the same preset, no controller)
 PAPER_ROWS: dict[str, Row] = {
@@ -286,6 +302,16 @@ PROTOCOLS: dict[str, Protocol] = {
         compare_with=(("pendulum", "dsac"),),
         rows={"dsac-medium": Row("dsac", dict(matmul_precision="medium"), "DSAC, update matmuls at precision 'medium'")},
     ),
+    # critic_loss="dsac-t-2025" on the Pendulum and InvertedDoublePendulum presets, next to their DSAC, SAC and TQC
+    # rows. Cost, estimated from the per-step costs: ~3 CPU minutes a Pendulum run, ~10 an IDP run (the page gives the
+    # measured CPU time of every run)
+    "critic-loss-pendulum": Protocol(
+        **PENDULUM,
+        budgets=(2000, 4000, 6000, 10_000),
+        compare_with=(("pendulum", "dsac"), ("pendulum", "sac"), ("pendulum", "tqc")),
+        rows=LOSS_2025_ROWS,
+    ),
+    "critic-loss-idp": Protocol(**IDP, compare_with=(("idp", "dsac"), ("idp", "sac"), ("idp", "tqc")), rows=LOSS_2025_ROWS),
     # update_order="reference" (DSAC-T's order, opt-in) next to the default order
     "order-pendulum": Protocol(
         **PENDULUM,
@@ -297,16 +323,7 @@ PROTOCOLS: dict[str, Protocol] = {
             )
         },
     ),
-    "idp": Protocol(
-        env="InvertedDoublePendulum-v4",
-        n_timesteps=50_000,
-        seeds=tuple(range(5)),
-        eval_freq=5000,
-        eval_episodes=10,
-        budgets=(20_000, 30_000, 50_000),
-        final_window=3,
-        rows=WITH_DSAC_T_NETS,
-    ),
+    "idp": Protocol(**IDP, rows=WITH_DSAC_T_NETS),
     # Seeds 0-4 of the dsac row are ablation-hopper's relu-2x256 runs (the same settings: the preset took that row's
     # nets), archived under both names; dsac-t-nets holds the runs of the preset before
     "hopper": Protocol(**HOPPER, rows=WITH_DSAC_T_NETS),
@@ -1320,7 +1337,7 @@ def plot_critics(folder: Path | None, protocol: str, path: Path) -> bool:
     fig, axes = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
     with_min = False
     for _, _, scalars, colour, label in runs:
-        for ax, key in zip(axes, CRITIC_KEYS[:2], strict=True):
+        for ax, key in zip(axes, ("train/q_mean", "train/return_std"), strict=True):
             steps, values = zip(*scalars[key], strict=True) if scalars.get(key) else ((), ())
             ax.plot(steps, values, color=colour, lw=1, alpha=0.8, label=label)
         if scalars.get("train/return_std_min"):
@@ -1468,7 +1485,16 @@ PAGES: dict[str, Page] = {
             " tables from before the archive stand in `../ablation_pendulum.md`. A protocol in progress lists the runs"
             " it still lacks; `python benchmarks/learning.py list --protocols NAME` says how far each has got."
         ),
-        protocols=("pendulum", "precision-pendulum", "order-pendulum", "idp", "hopper", "ablation-hopper"),
+        protocols=(
+            "pendulum",
+            "precision-pendulum",
+            "order-pendulum",
+            "critic-loss-pendulum",
+            "idp",
+            "critic-loss-idp",
+            "hopper",
+            "ablation-hopper",
+        ),
     ),
     "rerun/controller": Page(
         title="Exponential adaptive controller on Pendulum-v1: gain, band, floor and the scale of V",
