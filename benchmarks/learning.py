@@ -544,6 +544,8 @@ def monitor_episodes(run: Path, n_timesteps: int, checkpoint_freq: int) -> dict[
 #: batch-mean return mean and std, where a diverging critic shows first, and the batch's smallest std (logged
 #: since c05ea95; the sample the "dsac-t" loss weighs most)
 CRITIC_KEYS = ("train/q_mean", "train/return_std", "train/return_std_min")
+#: The critic figure's mean axis is linear up to this return, and symlog beyond where a run's mean went further
+CRITIC_MEAN_LINEAR = 100.0
 #: ... one value per this many env steps, the last logged in each span (the trace's cadence)
 CRITIC_EVERY = 1000
 
@@ -1327,8 +1329,9 @@ def plot_traces(folder: Path, protocol: str, path: Path) -> bool:
 def plot_critics(folder: Path | None, protocol: str, path: Path) -> bool:
     """
     DSAC's critics over env steps for every run that kept them (:func:`critic_scalars`): the batch-mean return mean
-    (``train/q_mean``) and std (``train/return_std``) the critics predict, one line per seed, and dotted the batch's
-    smallest std where the run logged it; False if none.
+    (``train/q_mean``; linear axis, symlog past :data:`CRITIC_MEAN_LINEAR` where a run's went further) and std
+    (``train/return_std``, log axis) the critics predict, one line per seed, and dotted the batch's smallest std where
+    the run logged it; False if none.
     """
     plt = pyplot()
     runs = seed_lines(folder, protocol, "critic", plt.get_cmap("tab10").colors)
@@ -1344,7 +1347,9 @@ def plot_critics(folder: Path | None, protocol: str, path: Path) -> bool:
             with_min = True
             steps, values = zip(*scalars["train/return_std_min"], strict=True)
             axes[1].plot(steps, values, ":", color=colour, lw=1, alpha=0.8)
-    axes[0].set_yscale("symlog", linthresh=100.0)
+    peak = max((abs(value) for _, _, scalars, _, _ in runs for _, value in scalars.get("train/q_mean") or ()), default=0.0)
+    if peak > CRITIC_MEAN_LINEAR:  # a runaway critic's thousands next to a sound one's tens
+        axes[0].set_yscale("symlog", linthresh=CRITIC_MEAN_LINEAR)
     axes[0].set_ylabel("critics' mean return (train/q_mean)")
     axes[0].axhline(0.0, color="grey", lw=0.5)
     axes[0].legend(fontsize=8, frameon=False)
