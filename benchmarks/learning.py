@@ -303,8 +303,8 @@ PROTOCOLS: dict[str, Protocol] = {
         rows={"dsac-medium": Row("dsac", dict(matmul_precision="medium"), "DSAC, update matmuls at precision 'medium'")},
     ),
     # critic_loss="dsac-t-2025" on the Pendulum and InvertedDoublePendulum presets, next to their DSAC, SAC and TQC
-    # rows. Cost, estimated from the per-step costs: ~3 CPU minutes a Pendulum run, ~10 an IDP run (the page gives the
-    # measured CPU time of every run)
+    # rows. Cost on an AMD EPYC (Zen 2): 6.3 CPU minutes a Pendulum run (measured, 10 runs); an IDP run, estimated
+    # from its 40 000 updates, ~25 (the page gives the measured CPU time of every run)
     "critic-loss-pendulum": Protocol(
         **PENDULUM,
         budgets=(2000, 4000, 6000, 10_000),
