@@ -279,3 +279,73 @@ def test_a_resumed_run_keeps_its_evaluations_to_the_checkpoint_and_their_best_re
     fresh = EvalCallback(gym.make("Pendulum-v1"), eval_freq=100)
     restore_evaluations(fresh, tmp_path / "evaluations.npz", num_timesteps=50)  # before the first evaluation
     assert fresh.evaluations_timesteps == [] and fresh.best_mean_reward == -np.inf
+
+
+def test_ctrl_c_stops_a_grid_at_a_checkpoint_that_the_next_start_resumes_exactly(tmp_path):
+    """
+    A SIGINT to the grid alone (``kill -INT``; a terminal's Ctrl-C sends it to the training process too): its worker
+    relays it, the running point writes a checkpoint and stops without a final model, no other point starts, and
+    the next start resumes that point and trains it as the run that never stopped.
+    """
+    import re
+    import signal
+    import time
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    point = [sys.executable, "-m", "zoo_scripts.grid", "--variants", "dsac-t", "--envs", "Pendulum-v1", "-n", "1000",
+             "--eval-freq", "200", "--eval-episodes", "1", "--checkpoint-freq", str(10**6), "--workers", "1",
+             "-params", "learning_starts:50", "policy_kwargs:dict(net_arch=[32])"]  # fmt: skip
+    command = [*point, "--seeds", "0", "1", "-f", str(tmp_path / "grid")]
+    process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    log = tmp_path / "grid" / "Pendulum-v1" / "dsac-t" / "seed0" / "grid_point.log"
+    deadline = time.monotonic() + 300
+    while not (log.is_file() and "Eval num_timesteps=200" in log.read_text()) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    process.send_signal(signal.SIGINT)
+    output = process.communicate(timeout=300)[0]
+    assert process.returncode == 130, output[-3000:]
+    assert "Pendulum-v1|dsac-t|0: interrupted" in output and "the running runs write a checkpoint and stop" in output
+    stopped = int(re.search(r"Stopped at (\d+) steps on SIGINT", log.read_text()).group(1))
+    run = run_folder(tmp_path / "grid", "dsac-t", 0)
+    assert 200 <= stopped < 1000 and not (run / "Pendulum-v1.zip").exists()
+    assert load_from_zip_file(run / "checkpoint" / "model.zip")[0]["num_timesteps"] == stopped
+    assert not (tmp_path / "grid" / "Pendulum-v1" / "dsac-t" / "seed1").exists()  # the worker took no other run
+
+    rerun = [*point, "--seeds", "0", "-f", str(tmp_path / "grid")]
+    output = finish(subprocess.Popen(rerun, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
+    assert "1 runs queued" in output and "1 of 1 grid points finished" in output
+    assert f"Resuming Pendulum-v1 dsac-t seed 0 at {stopped} steps" in log.read_text()
+    finish(
+        subprocess.Popen([*point, "--seeds", "0", "-f", str(tmp_path / "alone")], env=env, stdout=subprocess.PIPE, text=True)
+    )
+    assert_same_run(outcome(run), outcome(run_folder(tmp_path / "alone", "dsac-t", 0)))
+
+
+def test_a_grid_point_takes_ctrl_c_from_before_its_imports_and_stops_at_a_checkpoint(tmp_path):
+    """Its handlers are installed before torch is imported: a Ctrl-C in the seconds of start-up ended it before."""
+    import re
+    import signal
+    import time
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    command = [
+        sys.executable, "-m", "zoo_scripts.grid_point", "--env", "Pendulum-v1", "--variant", "dsac-t", "--seed", "0",
+        "-f", str(tmp_path), "-n", "400", "--eval-freq", "100", "--eval-episodes", "1",
+        "-params", "learning_starts:50", "policy_kwargs:dict(net_arch=[32])",
+    ]  # fmt: skip
+    process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    usr1, deadline = 1 << (signal.SIGUSR1 - 1), time.monotonic() + 60
+    while time.monotonic() < deadline:
+        caught = int(re.search(r"SigCgt:\s*([0-9a-f]+)", open(f"/proc/{process.pid}/status").read()).group(1), 16)
+        if caught & usr1:
+            break
+        time.sleep(0.002)
+    assert caught & usr1 and "libtorch" not in open(f"/proc/{process.pid}/maps").read()
+    process.send_signal(signal.SIGINT)
+    output = process.communicate(timeout=300)[0]
+    assert process.returncode == 130 and "Stopped at 0 steps on SIGINT" in output, output[-3000:]
+    run = run_folder(tmp_path, "dsac-t", 0)
+    assert not (run / "Pendulum-v1.zip").exists() and (run / "checkpoint" / "model.zip").is_file()
+    rerun = subprocess.run(command, env=env, capture_output=True, text=True, timeout=600)
+    assert rerun.returncode == 0 and "Resuming Pendulum-v1 dsac-t seed 0 at 0 steps" in rerun.stdout, rerun.stdout[-3000:]
+    assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [100, 200, 300, 400]

@@ -5,6 +5,7 @@ import json
 import sys
 import threading
 import time
+import zipfile
 
 import numpy as np
 import optuna
@@ -13,8 +14,11 @@ import pytest
 from zoo_scripts.runner import Run, enqueue, open_queue, work
 
 RUNNING, WAITING = optuna.trial.TrialState.RUNNING, optuna.trial.TrialState.WAITING
-#: A stand-in for grid_point: writes the run's final model
-TRAIN = "import pathlib, sys; p = pathlib.Path(sys.argv[1]); p.parent.mkdir(parents=True); p.write_text('model');"
+#: A stand-in for grid_point: writes the run's final model (a zip holding "model")
+TRAIN = (
+    "import pathlib, sys, zipfile; p = pathlib.Path(sys.argv[1]); p.parent.mkdir(parents=True, exist_ok=True);"
+    " zipfile.ZipFile(p, 'w').writestr('data', 'model');"
+)
 
 
 def fake_run(folder, name: str, exit_code: int = 0) -> Run:
@@ -23,8 +27,20 @@ def fake_run(folder, name: str, exit_code: int = 0) -> Run:
     return Run(f"Env-v0|{name}|0", run_folder, "Env-v0", 100, (sys.executable, "-c", code, str(run_folder / "Env-v0.zip")))
 
 
+def model_text(path) -> str:
+    """What a final model zip holds (TRAIN's "model")."""
+    with zipfile.ZipFile(path) as archive:
+        return archive.read("data").decode()
+
+
+def write_model(path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with zipfile.ZipFile(path, "w") as archive:
+        archive.writestr("data", text)
+
+
 def queue(storage: str | None, study_name: str = "queue", **kwargs) -> argparse.Namespace:
-    defaults = dict(storage=storage, study_name=study_name, join=False, heartbeat_interval=1, grace_period=1, workers=1)
+    defaults = dict(storage=storage, study_name=study_name, join=False, heartbeat_interval=1, grace_period=2, workers=1)
     return argparse.Namespace(**{**defaults, **kwargs})
 
 
@@ -42,10 +58,9 @@ def test_a_worker_waits_for_a_run_another_process_trains_then_finds_it_finished(
         worker.start()
         time.sleep(1.5)
         assert worker.is_alive() and not run.log.exists()  # waiting: not launched
-        run.final_model.parent.mkdir(parents=True)
-        run.final_model.write_text("the other process's model")
+        write_model(run.final_model, "the other process's model")
     worker.join(timeout=30)
-    assert run.final_model.read_text() == "the other process's model" and not run.log.exists()  # not trained again
+    assert model_text(run.final_model) == "the other process's model" and not run.log.exists()  # not trained again
     assert states(study) == [(run.key, "COMPLETE")]
     assert run.status() == "finished"
 
@@ -131,7 +146,7 @@ def test_a_run_the_queue_gave_up_while_it_trained_ends_once(tmp_path):
         run.folder,
         run.env_id,
         run.n_timesteps,
-        (sys.executable, "-c", "import time; time.sleep(3);" + TRAIN, *run.command[3:]),
+        (sys.executable, "-c", "import time; time.sleep(3);" + TRAIN + " print('trained')", *run.command[3:]),
     )
     study = open_queue(queue(None))
     enqueue(study, [run], {})
@@ -143,4 +158,120 @@ def test_a_run_the_queue_gave_up_while_it_trained_ends_once(tmp_path):
     study.enqueue_trial({"point": run.key})
     worker.join(timeout=30)
     assert states(study) == [(run.key, "FAIL"), (run.key, "COMPLETE")]  # the second one found it finished
-    assert run.final_model.read_text() == "model" and run.log.read_text().count("python") == 0
+    assert model_text(run.final_model) == "model" and run.log.read_text().count("trained") == 1
+
+
+def test_a_truncated_final_model_is_not_finished_and_its_run_is_queued_again(tmp_path):
+    """A kill while rl-zoo3 wrote ``<env>.zip`` leaves part of a zip: the run resumes instead of counting as done."""
+    run = fake_run(tmp_path, "truncated")
+    write_model(run.final_model, "model " * 1000)
+    whole = run.final_model.read_bytes()
+    run.final_model.write_bytes(whole[: len(whole) // 2])
+    assert not run.finished and run.status() == "to do"
+    study = open_queue(queue(None))
+    assert enqueue(study, [run], {}) == 1
+    assert work(study, {run.key: run}.__getitem__, poll=0.1) == [] and model_text(run.final_model) == "model"
+    assert run.finished and enqueue(study, [run], {}) == 0
+
+
+@pytest.mark.parametrize(
+    "interval, grace, message",
+    [
+        (0, 180, "--heartbeat-interval must be at least 1 second, got 0"),
+        (60, 60, r"--grace-period must be longer than --heartbeat-interval \(60 s\), got 60"),
+        (60, 30, r"--grace-period must be longer than --heartbeat-interval \(60 s\), got 30"),
+    ],
+)
+def test_heartbeat_settings_that_would_fail_live_runs_are_refused_naming_the_option(tmp_path, interval, grace, message):
+    with pytest.raises(SystemExit, match=message):
+        open_queue(queue(f"sqlite:///{tmp_path / 'queue.db'}", heartbeat_interval=interval, grace_period=grace))
+
+
+def test_two_workers_on_one_sqlite_file_never_both_take_a_run(tmp_path):
+    """
+    SQLite ignores the ``FOR UPDATE`` of Optuna's pop: a worker paused between reading the trial as waiting and
+    writing it running let another take the same trial (both pops returned True). With the write lock taken at
+    the transaction's start, the second waits for the first and reads the trial running.
+    """
+    import sqlalchemy
+
+    url = f"sqlite:///{tmp_path / 'queue.db'}"
+    first, second = open_queue(queue(url)), open_queue(queue(url))  # two processes' storages: two engines
+    enqueue(first, [fake_run(tmp_path, "contended")], {})
+    trial_id = first.get_trials(deepcopy=False)[0]._trial_id
+    at_update, go_on = threading.Event(), threading.Event()
+
+    @sqlalchemy.event.listens_for(first._storage._backend.engine, "before_cursor_execute")
+    def pause_before_the_write(connection, cursor, statement, *args):
+        if statement.startswith("UPDATE trials SET state") and not at_update.is_set():
+            at_update.set()
+            go_on.wait(timeout=30)
+
+    popped: dict[str, bool] = {}
+
+    def pop(name: str, study: optuna.Study) -> None:
+        popped[name] = study._storage.set_trial_state_values(trial_id, state=RUNNING)
+
+    workers = [threading.Thread(target=pop, args=("first", first))]
+    workers[0].start()
+    assert at_update.wait(timeout=30)  # the first has read the trial as waiting
+    workers.append(threading.Thread(target=pop, args=("second", second)))
+    workers[1].start()
+    workers[1].join(timeout=1.0)  # without the lock the second pops the trial now
+    go_on.set()
+    for worker in workers:
+        worker.join(timeout=30)
+    assert popped == {"first": True, "second": False}
+
+
+def test_a_database_error_right_after_a_worker_took_a_run_leaves_no_running_trial_behind(tmp_path, monkeypatch):
+    """
+    A trial left RUNNING without a heartbeat is never found stale: the other workers would wait for it forever
+    and the queueing command would never queue its run again. The worker fails it on its way out.
+    """
+    import sqlalchemy
+
+    import zoo_scripts.runner as runner
+
+    run = fake_run(tmp_path, "dropped")
+    args = queue(f"sqlite:///{tmp_path / 'queue.db'}")
+    study = open_queue(args)
+    assert enqueue(study, [run], {}) == 1
+
+    def dropped_connection(study: optuna.Study, number: int) -> str:
+        raise sqlalchemy.exc.OperationalError("SELECT", {}, Exception("server closed the connection unexpectedly"))
+
+    with monkeypatch.context() as patch:
+        patch.setattr(runner, "queued_key", dropped_connection)
+        with pytest.raises(sqlalchemy.exc.OperationalError):
+            work(study, {run.key: run}.__getitem__, poll=0.1)
+    assert states(study) == [(run.key, "FAIL")]
+    worker = threading.Thread(target=work, args=(study, {run.key: run}.__getitem__, None, 0.1))
+    worker.start()  # another worker does not wait for a running trial: there is none
+    worker.join(timeout=30)
+    assert not worker.is_alive() and enqueue(study, [run], {}) == 1
+
+
+def test_a_heartbeat_the_database_refused_once_does_not_give_a_training_run_up(tmp_path, monkeypatch):
+    """Optuna's heartbeat thread ends at its first error: the run was queued again after the grace period."""
+    run = fake_run(tmp_path, "beating")
+    run = Run(
+        run.key,
+        run.folder,
+        run.env_id,
+        run.n_timesteps,
+        (sys.executable, "-c", "import time; time.sleep(5);" + TRAIN, *run.command[3:]),
+    )
+    study = open_queue(queue(f"sqlite:///{tmp_path / 'queue.db'}"))
+    assert enqueue(study, [run], {}) == 1
+    record, calls = study._storage.record_heartbeat, []
+
+    def refused_once(trial_id: int) -> None:
+        calls.append(trial_id)
+        if len(calls) == 2:
+            raise optuna.exceptions.StorageInternalError("An exception is raised during the commit.")
+        record(trial_id)
+
+    monkeypatch.setattr(study._storage, "record_heartbeat", refused_once)
+    assert work(study, {run.key: run}.__getitem__, poll=0.2) == []
+    assert states(study) == [(run.key, "COMPLETE")] and len(calls) >= 4  # beats went on after the refused one

@@ -18,7 +18,9 @@ rollout start, as the periodic ones (and prints ``Checkpoint at <steps> steps, a
 trains on. Before stopping a machine whose disk is kept, ``pkill -USR1 -f zoo_scripts.grid_point``
 bounds what the stop loses to the steps of one rollout instead of up to ``--checkpoint-freq``.
 (On a run started before this existed, SIGUSR1's default action ends the process; a rerun resumes it
-from its last checkpoint.)
+from its last checkpoint.) Ctrl-C (SIGINT) writes that checkpoint and stops the run there, with exit
+status 130 and no final model (``kill -9`` stops it at once). Both signals are taken from the
+process's first statements on, before the seconds of imports.
 
 Every ``--trace-freq`` env steps the run also appends to its trace (``trace.json``, saved with each
 checkpoint and at the end): the env step, the CPU seconds the run has taken to get there (the
@@ -30,13 +32,36 @@ of its seed but not the path the uninterrupted one would take. It also adds the 
 label the learning archive gives the run.
 """
 
+import signal
+import threading
+from types import FrameType
+
+#: Set by SIGUSR1 (and SIGINT): the next rollout start writes a checkpoint
+ASKED = threading.Event()
+#: Set by the first SIGINT: after that checkpoint the run stops, with exit status :data:`INTERRUPTED`
+STOPPING = threading.Event()
+
+
+def interrupted(signum: int, frame: FrameType | None) -> None:
+    """
+    SIGINT's handler: a checkpoint at the next rollout start, then stop. A second SIGINT changes nothing (a
+    terminal's Ctrl-C reaches a runner's worker and its training process, and the worker relays it): ``kill -9``
+    stops at once.
+    """
+    STOPPING.set()
+    ASKED.set()
+
+
+if __name__ == "__main__":  # before the imports below (seconds of torch and SB3), so that no signal there ends it
+    signal.signal(signal.SIGUSR1, lambda signum, frame: ASKED.set())
+    signal.signal(signal.SIGINT, interrupted)
+
 import argparse
 import json
 import os
 import platform
 import shutil
-import signal
-import threading
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -47,7 +72,7 @@ from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 
 from zoo_scripts.grid import VARIANTS, run_dir
 from zoo_scripts.run_state import RUN_STATE, restore_run_state, save_run_state
-from zoo_scripts.runner import checkpoint_swap, code_commit, complete_checkpoint
+from zoo_scripts.runner import INTERRUPTED, checkpoint_swap, code_commit, complete_checkpoint
 
 
 def machine() -> dict[str, str]:
@@ -148,7 +173,9 @@ class ExactCheckpoint(BaseCallback):
     :func:`finish_interrupted_save` tidies up before a resume.
 
     ``asked``, when given, asks for a checkpoint out of turn: set (by a signal handler, say), it
-    makes the next rollout start save one and is cleared.
+    makes the next rollout start save one and is cleared. ``stopping``, when set with it, ends training
+    after that checkpoint (``stopped``): at the rollout's first step, which the checkpoint does not hold, so
+    a rerun resumes exactly as after a kill.
     """
 
     def __init__(
@@ -158,19 +185,23 @@ class ExactCheckpoint(BaseCallback):
         trace: RunTrace,
         evaluation: EvalCallback,
         asked: threading.Event | None = None,
+        stopping: threading.Event | None = None,
     ):
         super().__init__()
         self.folder, self.save_freq, self.last, self.trace, self.evaluation = folder, save_freq, 0, trace, evaluation
-        self.asked = asked
+        self.asked, self.stopping = asked, stopping
+        #: Whether training stopped at an asked-for checkpoint instead of its budget
+        self.stopped = False
 
     def _on_step(self) -> bool:
-        return True
+        return not self.stopped
 
     def _on_rollout_start(self) -> None:
         if self.asked is not None and self.asked.is_set():
             self.asked.clear()
             self.save()
-            print(f"Checkpoint at {self.num_timesteps} steps, asked for", flush=True)
+            self.stopped = self.stopping is not None and self.stopping.is_set()
+            print(f"Checkpoint at {self.num_timesteps} steps, asked for" + (", then stop" if self.stopped else ""), flush=True)
         elif self.num_timesteps - self.last >= self.save_freq:
             self.save()
 
@@ -219,8 +250,6 @@ def main() -> None:
     parser.add_argument("-params", "--params", nargs="*", default=[])
     args = parser.parse_args()
     th.set_num_threads(1)
-    asked = threading.Event()  # from here on SIGUSR1 asks for a checkpoint instead of ending the process
-    signal.signal(signal.SIGUSR1, lambda signum, frame: asked.set())
 
     from rl_zoo3.exp_manager import ExperimentManager
     from rl_zoo3.utils import ALGOS, StoreDict
@@ -275,12 +304,15 @@ def main() -> None:
     remaining = args.n_timesteps - model.num_timesteps
     saved_trace = checkpoint / "trace.json"
     trace = RunTrace(args.trace_freq, json.loads(saved_trace.read_text()) if resuming and saved_trace.is_file() else None)
-    saver = ExactCheckpoint(checkpoint, args.checkpoint_freq, trace, evaluation, asked)
+    saver = ExactCheckpoint(checkpoint, args.checkpoint_freq, trace, evaluation, ASKED, STOPPING)
     saver.last = model.num_timesteps
     if exact:
         restore_run_state(checkpoint / RUN_STATE, model, evaluation.eval_env)
     callbacks = [*manager.callbacks, trace, saver]
     model.learn(remaining, callback=callbacks, reset_num_timesteps=not resuming, tb_log_name=spec["algo"].upper())
+    if saver.stopped:
+        print(f"Stopped at {saver.last} steps on SIGINT: a rerun resumes from this checkpoint", flush=True)
+        sys.exit(INTERRUPTED)
     trace.save(save_path / "trace.json")
     manager.save_trained_model(model)
 

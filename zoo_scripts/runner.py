@@ -11,13 +11,13 @@ trains the run holds (and hands to the training process) for as long as it train
 processes at once, whatever the queue says.
 
 The queue is an Optuna study: every run to do is enqueued once as a trial (its key in ``fixed_params``),
-and each worker takes the next waiting trial through ``study.ask``, which pops it atomically. With
-an RDB storage (``sqlite:///...``, ``postgresql+psycopg://...``) the worker records a heartbeat every
-``heartbeat_interval`` seconds while it holds a run; a trial without a heartbeat for ``grace_period``
-seconds (its worker was killed, its node died) is failed by the next worker that looks and queued again
-(Optuna's ``RetryHeartbeatStaleTrialCallback``), and the worker that takes it resumes the run from its
-last checkpoint. A worker that finds no waiting run while runs are still running waits for them, so the
-surviving workers finish a killed worker's run.
+and each worker takes the next waiting trial through ``study.ask``, which pops it atomically (on SQLite with
+:func:`write_locked_transactions`). With an RDB storage (``sqlite:///...``, ``postgresql+psycopg://...``) the
+worker records a heartbeat as soon as it holds a run and every ``heartbeat_interval`` seconds after (see
+:func:`heartbeat`); a trial without a heartbeat for ``grace_period`` seconds (its worker was killed, its node
+died) is failed by the next worker that looks and queued again (Optuna's ``RetryHeartbeatStaleTrialCallback``),
+and the worker that takes it resumes the run from its last checkpoint. A worker that finds no waiting run while
+runs are still running waits for them, so the surviving workers finish a killed worker's run.
 
 A journal file (``--storage <file>.log``) has no heartbeats: a killed worker's trial stays RUNNING, the
 other workers finish the waiting runs and exit, and the next start of the command that queues (without
@@ -25,19 +25,23 @@ other workers finish the waiting runs and exit, and the next start of the comman
 that worker was in fact still running). Without ``--storage`` the queue lives in memory, in the one
 process whose threads are its workers: a killed worker is that process, and the next start queues every
 unfinished run again from the run folders.
+
+Ctrl-C stops the workers cleanly: each running run writes a checkpoint and stops, and the next start resumes it.
 """
 
 import argparse
 import fcntl
 import json
 import os
+import signal
 import socket
 import subprocess
+import threading
 import time
 import warnings
 import zipfile
 from collections.abc import Callable, Iterator
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -121,8 +125,11 @@ class Run:
 
     @property
     def finished(self) -> bool:
-        """The run ended (its final model is there) or its record is archived."""
-        return self.final_model.is_file() or (self.archive is not None and self.archive.is_file())
+        """
+        The run ended (its final model is there, a whole zip: a process killed while rl-zoo3 wrote it leaves a
+        truncated one, and the run resumes from its checkpoint) or its record is archived.
+        """
+        return zipfile.is_zipfile(self.final_model) or (self.archive is not None and self.archive.is_file())
 
     def checkpoint_step(self) -> int | None:
         """The env step of the run's last checkpoint (``num_timesteps`` in its ``model.zip``), None without one."""
@@ -174,18 +181,29 @@ class Run:
         finally:
             os.close(descriptor)
 
-    def launch(self, lock: int | None = None) -> int:
-        """Train the run to its budget in a fresh interpreter, appending to its log; the exit status."""
+    def launch(self, lock: int | None = None, stop: threading.Event | None = None, poll: float = 1.0) -> int:
+        """
+        Train the run to its budget in a fresh interpreter, appending to its log; the exit status. When ``stop`` is
+        set while it trains (the worker was interrupted), the process gets a SIGINT, on which grid_point writes a
+        checkpoint and exits with :data:`INTERRUPTED`.
+        """
         self.log.parent.mkdir(parents=True, exist_ok=True)
         with open(self.log, "a") as output:
-            process = subprocess.run(
+            process = subprocess.Popen(
                 self.command,
                 stdout=output,
                 stderr=subprocess.STDOUT,
                 env=with_repository_on_path(),
                 pass_fds=() if lock is None else (lock,),
             )
-        return process.returncode
+            asked = False
+            while True:
+                try:
+                    return process.wait(timeout=poll)
+                except subprocess.TimeoutExpired:
+                    if stop is not None and stop.is_set() and not asked:
+                        process.send_signal(signal.SIGINT)  # a terminal's Ctrl-C sent it one too: grid_point takes the first
+                        asked = True
 
 
 class QueueError(SystemExit):
@@ -194,6 +212,14 @@ class QueueError(SystemExit):
 
 class RunFailed(Exception):
     """A run's training process exited with an error."""
+
+
+#: grid_point's exit status after a SIGINT (128 + 2, a shell's): it wrote a checkpoint and stopped before its budget
+INTERRUPTED = 130
+
+
+class RunInterrupted(Exception):
+    """A run's training process stopped on a SIGINT (Ctrl-C, or its worker's), with a checkpoint to resume from."""
 
 
 def add_queue_arguments(parser: argparse.ArgumentParser, study_name: str) -> None:
@@ -215,6 +241,13 @@ def open_queue(args: argparse.Namespace) -> optuna.Study:
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
     # The workers record their trials' heartbeats themselves, as study.optimize does
     warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed to be used with Study.optimize")
+    if args.heartbeat_interval < 1:
+        raise QueueError(f"--heartbeat-interval must be at least 1 second, got {args.heartbeat_interval}")
+    if args.grace_period <= args.heartbeat_interval:
+        raise QueueError(
+            f"--grace-period must be longer than --heartbeat-interval ({args.heartbeat_interval} s), got"
+            f" {args.grace_period}: a running run would be queued again between two of its heartbeats"
+        )
     storage: Any
     if args.storage is None:
         if args.join:
@@ -241,7 +274,7 @@ def rdb_storage(url: str, heartbeat_interval: int, grace_period: int) -> optuna.
     # Optuna 4.9 renamed RetryFailedTrialCallback (which queues a stale trial's copy again)
     retry = getattr(optuna.storages, "RetryHeartbeatStaleTrialCallback", None) or optuna.storages.RetryFailedTrialCallback
     try:
-        return optuna.storages.RDBStorage(
+        storage = optuna.storages.RDBStorage(
             url,
             engine_kwargs=engine_kwargs,
             heartbeat_interval=heartbeat_interval,
@@ -251,6 +284,29 @@ def rdb_storage(url: str, heartbeat_interval: int, grace_period: int) -> optuna.
     except (sqlalchemy.exc.SQLAlchemyError, ImportError) as error:
         cause = str(getattr(error, "orig", None) or error).strip().splitlines()
         raise QueueError(f"cannot open the storage {shown}: {cause[0] if cause else type(error).__name__}") from None
+    if parsed.get_backend_name() == "sqlite":
+        write_locked_transactions(storage.engine)
+    return storage
+
+
+def write_locked_transactions(engine: Any) -> None:
+    """
+    Make every transaction of an SQLite ``engine`` take the database's write lock when it begins (``BEGIN
+    IMMEDIATE``, SQLAlchemy's recipe for pysqlite). SQLite ignores the ``SELECT ... FOR UPDATE`` with which
+    Optuna pops a waiting trial, and pysqlite begins a transaction only at its first write, so two workers could
+    both read a trial as waiting and both take it; with the lock taken first the second one reads it running.
+    """
+    import sqlalchemy
+
+    @sqlalchemy.event.listens_for(engine, "connect")
+    def no_implicit_begin(connection: Any, record: Any) -> None:
+        connection.isolation_level = None  # pysqlite emits no BEGIN of its own
+
+    @sqlalchemy.event.listens_for(engine, "begin")
+    def begin_immediate(connection: Any) -> None:
+        connection.exec_driver_sql("BEGIN IMMEDIATE")
+
+    engine.dispose()  # the connections opened before (creating the tables) are reopened with the listeners
 
 
 def queued_key(study: optuna.Study, number: int) -> str | None:
@@ -306,22 +362,53 @@ def check_study(study: optuna.Study, settings: dict[str, Any]) -> None:
         )
 
 
+@contextmanager
+def heartbeat(study: optuna.Study, trial_id: int) -> Iterator[None]:
+    """
+    Record the trial's heartbeat now and every ``heartbeat_interval`` seconds until the block ends (on a storage
+    with heartbeats; otherwise nothing). As study.optimize's heartbeat thread, except that a beat the database
+    refused (a dropped connection, a locked SQLite file) is retried at the next one: Optuna's thread ends on the
+    first error, and the queue would give up a run that trains on.
+    """
+    if not heals(study):
+        yield
+        return
+    storage, done = study._storage, threading.Event()
+    storage.record_heartbeat(trial_id)  # at once: a RUNNING trial without any heartbeat is never found stale
+
+    def beat() -> None:
+        while not done.wait(storage.get_heartbeat_interval()):
+            try:
+                storage.record_heartbeat(trial_id)
+            except Exception as error:  # the next beat tries again
+                print(f"trial {trial_id}: heartbeat not recorded ({type(error).__name__}: {error}); retrying", flush=True)
+
+    thread = threading.Thread(target=beat, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        done.set()
+        thread.join()
+
+
 def work(
     study: optuna.Study,
     resolve: Callable[[str], Run],
     on_finished: Callable[[Run], None] | None = None,
     poll: float = 5.0,
+    stop: threading.Event | None = None,
 ) -> list[str]:
     """
     One worker: take waiting runs and train each to its end (resuming from its checkpoint) until no run is
     waiting and, on a storage with heartbeats, none is running elsewhere either (a running one may go stale and
-    come back to the queue). A finished run is not trained again. Returns the keys of the runs that failed.
+    come back to the queue). A finished run is not trained again. Once ``stop`` is set the worker takes no other
+    run, and its running one is asked to write a checkpoint and stop (its trial fails, so that the next start of
+    the queueing command queues it again). Returns the keys of the runs that failed.
     """
-    from optuna.storages._heartbeat import get_heartbeat_thread  # the heartbeat of study.optimize's trials
-
     study = optuna.load_study(study_name=study.study_name, storage=study._storage)  # this thread's own
     failed: list[str] = []
-    while True:
+    while stop is None or not stop.is_set():
         if heals(study):
             optuna.storages.fail_stale_trials(study)
         if not study.get_trials(deepcopy=False, states=(WAITING,)):
@@ -329,39 +416,48 @@ def work(
                 time.sleep(poll)
                 continue
             return failed
-        trial = study.ask()  # pops the next waiting trial, atomically
-        key = queued_key(study, trial.number)
-        if key is None:  # another worker took the last waiting run first: this trial holds none
-            study.tell(trial, state=optuna.trial.TrialState.PRUNED)
-            continue
-        trial.set_user_attr("point", key)
-        with get_heartbeat_thread(trial._trial_id, study._storage):
-            try:
-                train(resolve(key), poll, on_finished)
-                state = optuna.trial.TrialState.COMPLETE
-            except RunFailed as error:
-                print(error, flush=True)
-                failed.append(key)
-                state = optuna.trial.TrialState.FAIL
-            except BaseException:
-                study.tell(trial, state=optuna.trial.TrialState.FAIL, skip_if_finished=True)
-                raise
-        if next(t for t in study.get_trials(deepcopy=False) if t.number == trial.number).state != RUNNING:
-            # The queue gave this trial up while the run trained (no heartbeat for a grace period: an unreachable
-            # database, a suspended node) and queued the run again; its lock kept the next worker off it until now
-            print(f"{key}: the queue gave it up while it trained; the worker that took it finds it done", flush=True)
-        study.tell(trial, 0.0 if state == optuna.trial.TrialState.COMPLETE else None, state=state, skip_if_finished=True)
+        trial = study.ask()  # pops the next waiting trial (atomically: on SQLite see rdb_storage)
+        state = optuna.trial.TrialState.FAIL
+        try:
+            with heartbeat(study, trial._trial_id):
+                key = queued_key(study, trial.number)
+                if key is None:  # another worker took the last waiting run first: this trial holds none
+                    state = optuna.trial.TrialState.PRUNED
+                    continue
+                trial.set_user_attr("point", key)
+                try:
+                    train(resolve(key), poll, on_finished, stop)
+                    state = optuna.trial.TrialState.COMPLETE
+                except RunFailed as error:
+                    print(error, flush=True)
+                    failed.append(key)
+                except RunInterrupted as error:
+                    print(error, flush=True)
+                if next(t for t in study.get_trials(deepcopy=False) if t.number == trial.number).state != RUNNING:
+                    # The queue gave this trial up while the run trained (no heartbeat for a grace period: an
+                    # unreachable database, a suspended node) and queued the run again; its lock kept the next
+                    # worker off it until now
+                    print(f"{key}: the queue gave it up while it trained; the worker that took it finds it done", flush=True)
+        finally:  # also when the worker itself fails: the trial never stays RUNNING behind it
+            value = 0.0 if state == optuna.trial.TrialState.COMPLETE else None
+            study.tell(trial, value, state=state, skip_if_finished=True)
+    return failed
 
 
-def train(run: Run, poll: float, on_finished: Callable[[Run], None] | None) -> None:
-    """Train a run to its end under its lock, unless it is finished; a :class:`RunFailed` if its process fails."""
+def train(run: Run, poll: float, on_finished: Callable[[Run], None] | None, stop: threading.Event | None = None) -> None:
+    """
+    Train a run to its end under its lock, unless it is finished; a :class:`RunFailed` if its process fails, a
+    :class:`RunInterrupted` if it stopped at a checkpoint on a SIGINT.
+    """
     with run.lock(poll) as lock:
         if run.finished:
             print(f"{run.key}: finished already", flush=True)
             return
         resumes = run.checkpoint_step()
         print(f"{run.key}: training" + (f", resuming at {resumes:,} steps" if resumes else ""), flush=True)
-        code = run.launch(lock)
+        code = run.launch(lock, stop)
+    if code in (INTERRUPTED, -signal.SIGINT):  # -SIGINT: stopped before grid_point could take the signal
+        raise RunInterrupted(f"{run.key}: interrupted; the next start resumes it from its last checkpoint")
     if code != 0:
         raise RunFailed(f"{run.key}: failed (exit status {code}, see {run.log})")
     if on_finished is not None:
@@ -380,6 +476,10 @@ def run_queue(
     Queue ``runs`` (unless ``args.join``) and train queued runs on ``args.workers`` local workers (threads, each
     running one training process at a time; none: only queue); ``resolve`` makes the run of a queued key (which an
     earlier call may have queued). Returns the keys of the runs that failed.
+
+    Ctrl-C (a SIGINT) stops the workers: each asks its training process for a checkpoint and waits for it to stop
+    (grid_point writes it at its next rollout start), then exits with status :data:`INTERRUPTED`. (A terminal's
+    Ctrl-C reaches the training processes too; the worker's SIGINT is for a ``kill -INT`` of the worker alone.)
     """
     study = open_queue(args)
     if args.join:
@@ -388,8 +488,21 @@ def run_queue(
         print(f"{enqueue(study, runs, settings)} runs queued", flush=True)
     if args.workers < 1:
         return []
+    stop = threading.Event()
+    # Waiting workers look for stale runs as often as heartbeats beat (at least every 5 seconds)
+    poll = float(min(args.heartbeat_interval, 5))
     with ThreadPoolExecutor(args.workers) as pool:
-        # Waiting workers look for stale runs as often as heartbeats beat (at least every 5 seconds)
-        poll = float(min(args.heartbeat_interval, 5))
-        results = list(pool.map(lambda _: work(study, resolve, on_finished, poll), range(args.workers)))
+        futures = [pool.submit(work, study, resolve, on_finished, poll, stop) for _ in range(args.workers)]
+        try:
+            results = [future.result() for future in futures]
+        except KeyboardInterrupt:
+            stop.set()
+            print("Interrupted: the running runs write a checkpoint and stop; the next start resumes them", flush=True)
+            while True:
+                try:
+                    wait(futures)
+                    break
+                except KeyboardInterrupt:
+                    print("Still waiting for the runs' checkpoints (kill -9 the training processes to drop them)", flush=True)
+            raise SystemExit(INTERRUPTED) from None
     return [key for failed in results for key in failed]
