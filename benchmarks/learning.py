@@ -544,8 +544,10 @@ def monitor_episodes(run: Path, n_timesteps: int, checkpoint_freq: int) -> dict[
 #: batch-mean return mean and std, where a diverging critic shows first, and the batch's smallest std (logged
 #: since c05ea95; the sample the "dsac-t" loss weighs most)
 CRITIC_KEYS = ("train/q_mean", "train/return_std", "train/return_std_min")
-#: The critic figure's mean axis is linear up to this return, and symlog beyond where a run's mean went further
-CRITIC_MEAN_LINEAR = 100.0
+#: The critic figure's mean axis is linear unless a run's mean passed this return (a runaway critic's tens of
+#: thousands next to a sound one's hundreds: then symlog, linear within +-100); a sound critic's 30 to 900 reads
+#: on a linear axis, where symlog labelled only 0 and 100
+CRITIC_MEAN_LINEAR = 2000.0
 #: ... one value per this many env steps, the last logged in each span (the trace's cadence)
 CRITIC_EVERY = 1000
 
@@ -1349,7 +1351,7 @@ def plot_critics(folder: Path | None, protocol: str, path: Path) -> bool:
             axes[1].plot(steps, values, ":", color=colour, lw=1, alpha=0.8)
     peak = max((abs(value) for _, _, scalars, _, _ in runs for _, value in scalars.get("train/q_mean") or ()), default=0.0)
     if peak > CRITIC_MEAN_LINEAR:  # a runaway critic's thousands next to a sound one's tens
-        axes[0].set_yscale("symlog", linthresh=CRITIC_MEAN_LINEAR)
+        axes[0].set_yscale("symlog", linthresh=100.0)
     axes[0].set_ylabel("critics' mean return (train/q_mean)")
     axes[0].axhline(0.0, color="grey", lw=0.5)
     axes[0].legend(fontsize=8, frameon=False)
