@@ -21,9 +21,11 @@ TRAIN = (
 )
 
 
-def fake_run(folder, name: str, exit_code: int = 0) -> Run:
+def fake_run(folder, name: str, exit_code: int = 0, seconds: float = 0.0) -> Run:
+    """A run whose stand-in trains for ``seconds``, then writes its final model (or exits with ``exit_code``)."""
     run_folder = folder / name / "seed0" / "algo" / "Env-v0_1"
-    code = (TRAIN if exit_code == 0 else "import sys;") + f" print('trained', flush=True); sys.exit({exit_code})"
+    code = f"import time; time.sleep({seconds}); " + (TRAIN if exit_code == 0 else "import sys;")
+    code += f" print('trained', flush=True); sys.exit({exit_code})"
     return Run(f"Env-v0|{name}|0", run_folder, "Env-v0", 100, (sys.executable, "-c", code, str(run_folder / "Env-v0.zip")))
 
 
@@ -140,14 +142,7 @@ def test_join_needs_a_shared_storage():
 
 
 def test_a_run_the_queue_gave_up_while_it_trained_ends_once(tmp_path):
-    run = fake_run(tmp_path, "slow")
-    run = Run(
-        run.key,
-        run.folder,
-        run.env_id,
-        run.n_timesteps,
-        (sys.executable, "-c", "import time; time.sleep(3);" + TRAIN + " print('trained')", *run.command[3:]),
-    )
+    run = fake_run(tmp_path, "slow", seconds=3)
     study = open_queue(queue(None))
     enqueue(study, [run], {})
     worker = threading.Thread(target=work, args=(study, {run.key: run}.__getitem__, None, 0.2))
@@ -254,14 +249,7 @@ def test_a_database_error_right_after_a_worker_took_a_run_leaves_no_running_tria
 
 def test_a_heartbeat_the_database_refused_once_does_not_give_a_training_run_up(tmp_path, monkeypatch):
     """Optuna's heartbeat thread ends at its first error: the run was queued again after the grace period."""
-    run = fake_run(tmp_path, "beating")
-    run = Run(
-        run.key,
-        run.folder,
-        run.env_id,
-        run.n_timesteps,
-        (sys.executable, "-c", "import time; time.sleep(5);" + TRAIN, *run.command[3:]),
-    )
+    run = fake_run(tmp_path, "beating", seconds=5)
     study = open_queue(queue(f"sqlite:///{tmp_path / 'queue.db'}"))
     assert enqueue(study, [run], {}) == 1
     record, calls = study._storage.record_heartbeat, []
