@@ -29,8 +29,12 @@ from sb3_dsac.dsac.dsac import DSAC
 
 #: The Optuna-sampled controllers: the two variance-adaptive rules that use beta and the band.
 SAMPLED_CONTROLLERS = ("linear_adaptive", "exponential_adaptive")
-#: Trial parameters that belong to the controller, not to the SAC-style converter.
-CONTROLLER_PARAMS = ("controller", "beta", "v_low", "v_high")
+#: Trial parameters that belong to the controller, not to the SAC-style converter (``v_high``: studies before
+#: ``v_high_fraction``, which still replay)
+CONTROLLER_PARAMS = ("controller", "beta", "v_low", "v_high_fraction", "v_high")
+#: The sampler's V bounds on the relative scale: ``v_low`` in [V_LOW_MIN, V_LOW_MAX], ``v_high`` in
+#: [BAND_MIN_RATIO * v_low, V_HIGH_MAX]
+V_LOW_MIN, V_LOW_MAX, BAND_MIN_RATIO, V_HIGH_MAX = 1e-3, 1.0, 1.1, 20.0
 
 
 def default_config_path() -> Path:
@@ -40,9 +44,19 @@ def default_config_path() -> Path:
     return installed if installed.is_file() else package_dir.parent / "hyperparams" / "dsac.yml"
 
 
+def v_high_of(v_low: float, fraction: float) -> float:
+    """
+    The band's upper bound at ``fraction`` of the way, on a log scale, from ``BAND_MIN_RATIO * v_low`` to
+    ``V_HIGH_MAX`` (0: the narrowest band, 1: the widest).
+    """
+    lowest = BAND_MIN_RATIO * v_low
+    return float(lowest * (V_HIGH_MAX / lowest) ** fraction)
+
+
 def controller_from_params(params: dict[str, Any]) -> dict[str, Any]:
-    """The ``alpha_controller`` argument of a trial's controller parameters."""
-    return dict(kind=params["controller"], beta=params["beta"], v_low=params["v_low"], v_high=params["v_high"])
+    """The ``alpha_controller`` argument of a trial's controller parameters (``v_high`` itself in older studies)."""
+    v_high = params["v_high"] if "v_high" in params else v_high_of(params["v_low"], params["v_high_fraction"])
+    return dict(kind=params["controller"], beta=params["beta"], v_low=params["v_low"], v_high=v_high)
 
 
 def sample_dsac_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
@@ -50,20 +64,22 @@ def sample_dsac_params(trial: Any, n_actions: int, n_envs: int, additional_args:
     rl-zoo3's SAC search space plus the controller: its variant, beta, V_low and V_high.
 
     The bounds are on the default scale of ``V`` (``variance_scale="relative"``: 1 is the level of the
-    first epoch after learning starts): ``v_low`` in [0.001, 1], ``v_high`` in [1.1 v_low, 20] (a range
-    that starts above ``v_low``, so ``V_low < V_high`` holds for every trial). The controller reaches the model as DSAC's
-    ``alpha_controller`` argument; a YAML controller of the env's preset gives the other arguments.
+    first epoch after learning starts): ``v_low`` in [0.001, 1] (log) and ``v_high`` in [1.1 v_low, 20] (log,
+    so ``V_low < V_high`` holds for every trial), drawn as ``v_high_fraction`` in [0, 1], where it lies on that
+    range (:func:`v_high_of`): a parameter whose range moved with ``v_low`` was left out of the space that
+    rl-zoo3's multivariate TPE models jointly, and sampled on its own. The controller reaches the model as
+    DSAC's ``alpha_controller`` argument; a YAML controller of the env's preset gives the other arguments.
     """
     from rl_zoo3.hyperparams_opt import sample_sac_params
 
     hyperparams = sample_sac_params(trial, n_actions, n_envs, additional_args)
-    controller = trial.suggest_categorical("controller", list(SAMPLED_CONTROLLERS))
-    beta = trial.suggest_float("beta", 1e-3, 10.0, log=True)
-    v_low = trial.suggest_float("v_low", 1e-3, 1.0, log=True)
-    v_high = trial.suggest_float("v_high", 1.1 * v_low, 20.0, log=True)
-    hyperparams["alpha_controller"] = controller_from_params(
-        dict(controller=controller, beta=beta, v_low=v_low, v_high=v_high)
+    params = dict(
+        controller=trial.suggest_categorical("controller", list(SAMPLED_CONTROLLERS)),
+        beta=trial.suggest_float("beta", 1e-3, 10.0, log=True),
+        v_low=trial.suggest_float("v_low", V_LOW_MIN, V_LOW_MAX, log=True),
+        v_high_fraction=trial.suggest_float("v_high_fraction", 0.0, 1.0),
     )
+    hyperparams["alpha_controller"] = controller_from_params(params)
     return hyperparams
 
 

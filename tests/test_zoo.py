@@ -8,6 +8,7 @@ import warnings
 import zipfile
 from pathlib import Path
 
+import numpy as np
 import optuna
 import pytest
 import yaml
@@ -139,8 +140,9 @@ def test_optimize_on_a_journal_storage_samples_and_uses_the_controller(tmp_path)
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     assert len(complete) == 2
     for trial in complete:
-        assert {"beta", "v_low", "v_high", "controller"} <= trial.params.keys()
-        assert 1e-3 <= trial.params["v_low"] < trial.params["v_high"] <= 20.0
+        assert {"beta", "v_low", "v_high_fraction", "controller"} <= trial.params.keys()
+        band = convert_dsac_params(trial.params)["alpha_controller"]
+        assert 1e-3 <= band["v_low"] < band["v_high"] <= 20.0
         # The trial's model ran the sampled controller: its saved state records the controller's arguments
         data = saved_data(tmp_path / "opt" / f"trial_{trial.number}" / "best_model.zip")
         assert data["alpha_controller"] == convert_dsac_params(trial.params)["alpha_controller"]
@@ -152,7 +154,7 @@ def test_optimize_on_a_journal_storage_samples_and_uses_the_controller(tmp_path)
             ]
         )
         for name in ("beta", "v_low", "v_high"):
-            assert state["config"][name] == pytest.approx(trial.params[name])
+            assert state["config"][name] == pytest.approx(band[name])
         assert DSAC.load(tmp_path / "opt" / f"trial_{trial.number}" / "best_model.zip").temperature.frozen
 
 
@@ -268,3 +270,40 @@ def test_a_sampled_controller_replaces_the_yaml_controller_and_keeps_its_setting
             assert loaded.alpha_controller_state["config"] == state["config"], cls
             assert loaded.alpha_controller_state["epoch"] == 5, cls
     assert not hasattr(yaml_callback, "model") or yaml_callback.model is None  # never started
+
+
+def test_the_samplers_controller_parameters_are_all_in_the_space_that_tpe_models_jointly():
+    """
+    ``v_high``'s range moved with ``v_low`` (from 1.1 v_low to 20): Optuna left it out of the intersection search
+    space, and rl-zoo3's multivariate TPE sampled it on its own in every trial. Its fraction of that range has one.
+    """
+    from optuna.search_space import IntersectionSearchSpace
+
+    from sb3_dsac.zoo import sample_dsac_params, v_high_of
+
+    study = optuna.create_study(sampler=optuna.samplers.TPESampler(multivariate=True, n_startup_trials=3, seed=0))
+    bands = []
+
+    def objective(trial: optuna.Trial) -> float:
+        band = sample_dsac_params(trial, n_actions=1, n_envs=1, additional_args=dict(using_her_replay_buffer=False))[
+            "alpha_controller"
+        ]
+        bands.append((band["v_low"], band["v_high"]))
+        return -abs(np.log(band["v_high"] / band["v_low"]) - 2.0)
+
+    study.optimize(objective, n_trials=6)
+    assert {"controller", "beta", "v_low", "v_high_fraction"} <= IntersectionSearchSpace().calculate(study).keys()
+    assert all(1e-3 <= low and 1.1 * low <= high <= 20.0 for low, high in bands)
+    assert v_high_of(0.1, 0.0) == pytest.approx(0.11) and v_high_of(0.1, 1.0) == pytest.approx(20.0)
+    assert v_high_of(0.1, 0.5) == pytest.approx(np.sqrt(0.11 * 20.0))  # log-uniform on the range, as before
+
+
+def test_a_trial_of_a_study_that_sampled_v_high_itself_still_replays():
+    """The committed Pendulum study (docs/results/tuning_pendulum.json) drew v_high itself: its best trial converts as then."""
+    import json
+
+    study = json.loads((Path(__file__).resolve().parent.parent / "docs" / "results" / "tuning_pendulum.json").read_text())
+    converted = json.loads(json.dumps(convert_dsac_params(study["best_trial"]["params"])))
+    assert converted == study["best_hyperparams"] and converted["alpha_controller"]["v_high"] == pytest.approx(
+        8.6352, abs=1e-4
+    )
