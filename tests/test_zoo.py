@@ -12,6 +12,7 @@ import numpy as np
 import optuna
 import pytest
 import yaml
+from torch import nn
 
 from sb3_dsac import DSAC
 from sb3_dsac.zoo import convert_dsac_params, default_config_path, register_rl_zoo3
@@ -227,10 +228,19 @@ def test_every_yaml_entry_builds_a_model(tmp_path, env_id):
         if env_id.startswith(("Humanoid", "Swimmer")):
             # The paper's Table 2 set and its controller callback
             assert (model.tau, model.reward_scale, model.clip_bound, model.n_envs) == (0.001, 0.2, 10.0, 6)
-            assert model.policy.net_arch == [256] * 5
+            assert (model.gamma, model.batch_size, model.buffer_size, model.policy_delay) == (0.99, 256, 500_000, 2)
+            assert (model.lr_schedule(1.0), model.ent_coef_learning_rate, model.learning_starts) == (1e-4, 3e-4, 10_000)
+            assert model.policy.net_arch == [256] * 5 and model.policy.activation_fn is nn.GELU
             controllers = [cb for cb in manager.callbacks if type(cb).__name__ == "ExponentialAdaptiveAlpha"]
             assert len(controllers) == 1 and controllers[0].beta == 1.0
             assert (controllers[0].variance_source, controllers[0].variance_scale) == ("critic_loss", "relative")
+            config = controllers[0].config
+            assert (config["v_low"], config["v_high"], config["initial_alpha"]) == (0.05, 0.5, 0.2)
+            assert (config["window"], config["epoch_length"]) == (1000, 1000)
+            # -dim(A): in the env's units on Humanoid (actions in +-0.4: -17 - 17 log 0.4 in squashed units), else squashed
+            space = model.action_space
+            scale = np.log((space.high - space.low) / 2).sum() if env_id.startswith("Humanoid") else 0.0
+            assert float(model.target_entropy) == pytest.approx(-space.shape[0] - scale)
     finally:
         model.env.close()
 
