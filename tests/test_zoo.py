@@ -29,7 +29,13 @@ def run(
     env.update(PYTHONPATH=str(ROOT), MUJOCO_GL="egl", **(extra_env or {}))
     result = subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
     if check and result.returncode != 0:
-        raise AssertionError(f"{args} exited {result.returncode}\n{result.stdout[-3000:]}\n{result.stderr[-3000:]}")
+        hint = ""
+        if "invalid choice: 'dsac'" in result.stderr:
+            hint = (
+                "\nrl-zoo3 does not know dsac: the start-up hook sb3_dsac_zoo.pth is not in site-packages (an editable"
+                " install does not put it there: docs/guide/install.md); pip install '.[tests]', or copy it there\n"
+            )
+        raise AssertionError(f"{args} exited {result.returncode}{hint}\n{result.stdout[-3000:]}\n{result.stderr[-3000:]}")
     return result
 
 
