@@ -3,6 +3,7 @@
 import inspect
 import json
 import shutil
+import zipfile
 
 import numpy as np
 import pytest
@@ -31,7 +32,8 @@ def write_run(folder, protocol, row, seed, results, finished=True):
     steps = np.arange(1, len(results) + 1) * spec.eval_freq
     np.savez(run / "evaluations.npz", timesteps=steps, results=results, ep_lengths=np.ones_like(results))
     if finished:
-        (run / f"{spec.env}.zip").write_bytes(b"")
+        with zipfile.ZipFile(run / f"{spec.env}.zip", "w") as model:  # a whole zip: a truncated one is no final model
+            model.writestr("data", "{}")
     return run
 
 
