@@ -318,7 +318,7 @@ def test_a_trial_of_a_study_that_sampled_v_high_itself_still_replays():
     """The committed Pendulum study (docs/results/tuning_pendulum.json) drew v_high itself: its best trial converts as then."""
     import json
 
-    study = json.loads((Path(__file__).resolve().parent.parent / "docs" / "results" / "tuning_pendulum.json").read_text())
+    study = json.loads((ROOT / "docs" / "results" / "tuning_pendulum.json").read_text())
     converted = json.loads(json.dumps(convert_dsac_params(study["best_trial"]["params"])))
     assert converted == study["best_hyperparams"] and converted["alpha_controller"]["v_high"] == pytest.approx(
         8.6352, abs=1e-4
