@@ -141,7 +141,10 @@ def optimize(tmp_path: Path, storage: str, study: str, n_trials: int, log_path: 
 
 def test_optimize_on_a_journal_storage_samples_and_uses_the_controller(tmp_path):
     storage = str(tmp_path / "study.log")
-    run(optimize(tmp_path, storage, "dsac-journal", 2, "opt"), tmp_path)
+    # A YAML-style controller of 50-step epochs: the sampled controller keeps its epoch length, so it adjusts
+    # alpha within the trial's 400 steps (at the class default of 1000 env steps it would never step)
+    yaml_controller = "callback:[{'sb3_dsac.callbacks.ExponentialAdaptiveAlpha': dict(epoch_length=50)}]"
+    run([*optimize(tmp_path, storage, "dsac-journal", 2, "opt"), yaml_controller], tmp_path)
     study = optuna.load_study(storage=optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(storage)),
                               study_name="dsac-journal")  # fmt: skip
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
@@ -162,6 +165,9 @@ def test_optimize_on_a_journal_storage_samples_and_uses_the_controller(tmp_path)
         )
         for name in ("beta", "v_low", "v_high"):
             assert state["config"][name] == pytest.approx(band[name])
+        assert state["config"]["epoch_length"] == 50
+        # It adjusted alpha: epochs were counted, V measured, and alpha is the rule's, not the start value
+        assert state["epoch"] >= 1 and np.isfinite(state["variance"]) and state["alpha"] is not None
         assert DSAC.load(tmp_path / "opt" / f"trial_{trial.number}" / "best_model.zip").temperature.frozen
 
 
