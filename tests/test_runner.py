@@ -263,3 +263,24 @@ def test_a_heartbeat_the_database_refused_once_does_not_give_a_training_run_up(t
     monkeypatch.setattr(study._storage, "record_heartbeat", refused_once)
     assert work(study, {run.key: run}.__getitem__, poll=0.2) == []
     assert states(study) == [(run.key, "COMPLETE")] and len(calls) >= 4  # beats went on after the refused one
+
+
+def test_an_archive_on_a_file_system_without_flock_is_refused_naming_the_folder(tmp_path, monkeypatch):
+    """Some network file systems answer ``flock`` with ENOLCK: the worker stops with a message, not a bare errno."""
+    import errno
+
+    import zoo_scripts.runner as runner
+
+    run = fake_run(tmp_path, "nfs")
+    study = open_queue(queue(None))
+    assert enqueue(study, [run], {}) == 1
+
+    def no_locks(descriptor: int, operation: int) -> None:
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    with monkeypatch.context() as patch:
+        patch.setattr(runner.fcntl, "flock", no_locks)
+        with pytest.raises(OSError, match=r"Env-v0\|nfs\|0: the file system of .*nfs.* takes no flock locks") as raised:
+            work(study, {run.key: run}.__getitem__, poll=0.1)
+    assert raised.value.errno == errno.ENOLCK and "-f" in str(raised.value)
+    assert states(study) == [(run.key, "FAIL")] and not run.log.exists()  # nothing trained, nothing left RUNNING

@@ -30,6 +30,7 @@ Ctrl-C stops the workers cleanly: each running run writes a checkpoint and stops
 """
 
 import argparse
+import errno
 import fcntl
 import json
 import os
@@ -175,6 +176,14 @@ class Run:
                         print(f"{self.key}: another process trains it ({holder}); waiting for it", flush=True)
                         told = True
                     time.sleep(poll)
+                except OSError as error:
+                    if error.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS):
+                        raise
+                    raise OSError(
+                        error.errno,
+                        f"{self.key}: the file system of {self.point_folder} takes no flock locks ({error.strerror}), "
+                        "which keep two workers off one run; put the archive (-f) on a local or lock-capable file system",
+                    ) from error
             os.ftruncate(descriptor, 0)
             os.pwrite(descriptor, f"{os.getpid()} {socket.gethostname()}\n".encode(), 0)
             yield descriptor
