@@ -182,7 +182,8 @@ PAPER_ROWS: dict[str, Row] = {
 LINEAR_ROWS: dict[str, Row] = {
     "lin-adaptive": Row("dsac", VARIANTS["lin-adaptive"]["params"], "the Table 2 preset, linear variance-adaptive alpha")
 }
-#: The paper protocols' evaluation and checkpoint cadence (env steps; with 6 envs each lands within 6 steps of these)
+#: The paper protocols' evaluation and checkpoint cadence (env steps; with 6 envs the k-th evaluation lands 4 k steps
+#: early, at k * 6 * (25 000 // 6): 499 920 for 500 000, 999 840 for 1e6; :func:`at_budget` matches them)
 PAPER_CADENCE: dict[str, Any] = dict(eval_freq=25_000, eval_episodes=10, final_window=3, seeds=tuple(range(4)))
 #: The paper tasks' env, budget and cadence: shared by the Table 2 rows' protocols and the linear rule's
 PAPER_HUMANOID: dict[str, Any] = dict(
@@ -881,6 +882,8 @@ def iqm_with_ci(scores: np.ndarray, reps: int = 5000, seed: int = 0) -> tuple[fl
     from rliable import metrics
     from scipy import stats
 
+    if not np.all(np.isfinite(scores)):
+        raise ValueError(f"scores must be finite returns (a NaN or inf comes from a broken record): got {scores}")
     generator = np.random.default_rng(seed)
     runs = scores.reshape(-1, 1)  # (runs, tasks): one task
     resamples = np.stack([generator.choice(len(runs), runs.shape)[:, 0] for _ in range(reps)])
@@ -1185,7 +1188,11 @@ def cost_table(folder: Path, protocol: str) -> str:
     spec = PROTOCOLS[protocol]
     target = spec.cost_target
     columns = ["CPU hours per run: median [min, max]", "env steps per CPU second"]
-    columns += [f"CPU hours to a first evaluation >= {target:g}: median (seeds that got there)"] if target else []
+    columns += (
+        [f"CPU hours to a first evaluation >= {target:g}: median (seeds that got there)", "env steps to it: median"]
+        if target
+        else []
+    )
     lines = ["| row | " + " | ".join(columns) + " | seeds with a trace |", "|" + "---|" * (len(columns) + 2)]
     for source, row, _ in table_rows(protocol):
         hours, rates, reached, traced = [], [], [], 0
@@ -1200,17 +1207,26 @@ def cost_table(folder: Path, protocol: str) -> str:
             if target is not None:
                 steps, returns = run
                 first = np.flatnonzero(returns >= target)
-                if len(first):
-                    reached.append(cpu_at(records, float(steps[first[0]])) / 3600)
+                # A seed that never got there counts as never (inf): the median is over every seed
+                at = float(steps[first[0]]) if len(first) else np.inf
+                reached.append((cpu_at(records, at) / 3600 if len(first) else np.inf, at))
         if not traced:
             continue
         cells = [f"{np.median(hours):.2f} [{min(hours):.2f}, {max(hours):.2f}]", f"{np.median(rates):.1f}"]
         if target is not None:
-            cells.append(f"{np.median(reached):.2f} ({len(reached)} of {traced})" if reached else f"- (0 of {traced})")
+            got = sum(np.isfinite(h) for h, _ in reached)
+            cpu, steps_to = (np.median([r[i] for r in reached]) for i in (0, 1))
+            cells.append(f"{cpu:.2f} ({got} of {traced})" if np.isfinite(cpu) else f"- ({got} of {traced})")
+            cells.append(f"{steps_to:,.0f}" if np.isfinite(steps_to) else "-")
         lines.append(f"| {row_label(protocol, source, row)} | " + " | ".join(cells) + f" | {traced} |")
     if len(lines) == 2:
         return ""
-    lines += ["", "CPU seconds are the run process's own (`time.process_time`, one thread), evaluations included."]
+    lines += [
+        "",
+        "CPU seconds are the run process's own (`time.process_time`, one thread), evaluations included. The medians to "
+        "the return count a seed that never reached it as never (`-` when half of them or more never did); env steps "
+        "to it do not depend on the machine.",
+    ]
     if cpus := cpu_line(folder, protocol):
         lines += ["", cpus]
     return "\n".join(lines)
@@ -1445,7 +1461,9 @@ def claims_table(folder: Path, claims: tuple[Claim, ...]) -> str:
         "a and b: IQM [95 % CI] of the seeds' mean deterministic evaluation return over the protocol's last"
         " evaluations (the final-window column of its table; the final budget's column where the window is one"
         " evaluation). A claim is reproduced when a's 95 % stratified-bootstrap interval lies above b's, not"
-        " reproduced when it lies below, inconclusive when they overlap (the ends compared before rounding).",
+        " reproduced when it lies below, inconclusive when they overlap (the ends compared before rounding). A claim"
+        " that a learns at least as well as b is read the same way: an overlap is no evidence either way, and only"
+        " intervals apart decide it.",
     ]
     if note := small_sample_note(counts):
         lines[-1] += " " + note

@@ -80,9 +80,29 @@ def test_the_cost_table_reads_cpu_hours_from_the_trace(archive):
     table = learning.cost_table(None, "humanoid")
     line = next(line for line in table.splitlines() if line.startswith("| dsac |"))
     # 250 000 * 0.043 s = 2.99 h, 1 / 0.043 = 23.3 steps per second, 150 000 * 0.043 s = 1.79 h
-    assert line == "| dsac | 2.99 [2.99, 2.99] | 23.3 | 1.79 (3 of 3) | 3 |"
+    assert line == "| dsac | 2.99 [2.99, 2.99] | 23.3 | 1.79 (3 of 3) | 150,000 | 3 |"
     assert not any(line.startswith("| sac |") for line in table.splitlines())  # no run, no line
     assert "CPUs" not in table  # these runs' traces record no processes (as those written before they did)
+
+
+def test_the_cost_to_a_return_counts_a_seed_that_never_got_there(archive):
+    # Seeds 0 and 1 reach 2000 at 50 000 and 100 000 steps; seed 2 never does. Over the three seeds the median is
+    # seed 1's (100 000 steps), not the mean of the two that got there (75 000)
+    trace = [dict(step=s, cpu_seconds=s * 0.04, alpha=0.1) for s in range(25_000, 250_001, 25_000)]
+    archive("humanoid", "sac", 0, [900, 2100] + [2500] * 8, trace)
+    archive("humanoid", "sac", 1, [900, 1000, 1500, 2100] + [2500] * 6, trace)
+    archive("humanoid", "sac", 2, [900] * 10, trace)
+    line = next(line for line in learning.cost_table(None, "humanoid").splitlines() if line.startswith("| sac |"))
+    assert line == "| sac | 2.78 [2.78, 2.78] | 25.0 | 1.11 (2 of 3) | 100,000 | 3 |"
+    # Two of three never: the median is a miss
+    archive("humanoid", "sac", 1, [900] * 10, trace)
+    line = next(line for line in learning.cost_table(None, "humanoid").splitlines() if line.startswith("| sac |"))
+    assert line == "| sac | 2.78 [2.78, 2.78] | 25.0 | - (1 of 3) | - | 3 |"
+
+
+def test_a_score_that_is_not_a_finite_return_stops_the_report():
+    with pytest.raises(ValueError, match="scores must be finite returns"):
+        learning.iqm_with_ci(np.array([100.0, np.nan, 120.0]))
 
 
 def test_the_cost_table_names_each_cpu_the_runs_trained_on(archive):
