@@ -2,6 +2,8 @@
 
 import copy
 import importlib
+import subprocess
+import sys
 import warnings
 
 import numpy as np
@@ -79,15 +81,27 @@ def test_the_fallback_lerp_copy_and_add_are_the_private_ones(monkeypatch):
         torch_private.fused_adam_kernel(decoupled_weight_decay=False)
 
 
-def test_a_torch_without_a_private_api_warns_on_import(monkeypatch):
+def test_a_torch_without_a_private_api_warns_when_a_model_is_built(monkeypatch):
     monkeypatch.delattr(th, "_foreach_lerp_")
     try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            reloaded = importlib.reload(torch_private)  # the import itself probes nothing
+        assert reloaded._foreach_lerp_ is None
         with pytest.warns(UserWarning, match=r"lacks torch._foreach_lerp_: DSAC takes the public fallbacks"):
-            reloaded = importlib.reload(torch_private)
-        assert reloaded.MISSING == ("torch._foreach_lerp_",) and reloaded._foreach_lerp_ is None
+            DSAC("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8]))
+        assert reloaded.MISSING == reloaded.missing() == ("torch._foreach_lerp_",)
     finally:
         monkeypatch.undo()
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             importlib.reload(torch_private)
+            DSAC("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8]))
     assert torch_private.MISSING == ()
+
+
+def test_importing_sb3_dsac_leaves_torch_dynamo_to_the_first_optimiser():
+    """rl-zoo3's start-up hook imports sb3-dsac for every rl-zoo3 command: that import must not cost seconds."""
+    code = "import sys, sb3_dsac, sb3_dsac.zoo; print('torch._dynamo' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["False"]

@@ -5,11 +5,15 @@ The update calls torch's foreach and fused-Adam kernels directly (``th._foreach_
 ``th._fused_adam_``, ...) and reads the optimiser hook registries to know when it may
 (:mod:`sb3_dsac.common.optim`). None of them is public: any torch release may rename or drop
 one. Where one is missing, its fallback here gives the same numbers through public calls
-(a loop of in-place tensor methods, ``optimizer.step()``), slower; importing this module then
-warns, naming what is missing (:data:`MISSING`), and ``tests/test_torch_private.py`` fails, so
-that a torch upgrade that drops one is seen rather than felt as a slower update.
+(a loop of in-place tensor methods, ``optimizer.step()``), slower; the first DSAC model built then
+warns, naming what is missing (:func:`missing`, also read as ``MISSING``), and
+``tests/test_torch_private.py`` fails, so that a torch upgrade that drops one is seen rather than
+felt as a slower update. The check waits for a model because it builds an optimiser, and torch's
+first optimiser imports ``torch._dynamo`` (seconds): an import of sb3-dsac alone (the rl-zoo3
+start-up hook's, for every rl-zoo3 command) does not pay for it.
 """
 
+import functools
 import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -24,7 +28,9 @@ GLOBAL_HOOKS = ("_global_optimizer_pre_hooks", "_global_optimizer_post_hooks")
 OPTIMIZER_HOOKS = ("_optimizer_step_pre_hooks", "_optimizer_step_post_hooks")
 
 
-def _missing() -> tuple[str, ...]:
+@functools.cache
+def missing() -> tuple[str, ...]:
+    """What this torch lacks of the private APIs above (empty on the torch versions sb3-dsac is tested with)."""
     probe = th.optim.SGD([th.zeros(1, requires_grad=True)], lr=0.0)
     return (
         *(f"torch.{name}" for name in PRIVATE_FUNCTIONS if not hasattr(th, name)),
@@ -33,14 +39,21 @@ def _missing() -> tuple[str, ...]:
     )
 
 
-#: What this torch lacks of the private APIs above (empty on the torch versions sb3-dsac is tested with)
-MISSING = _missing()
-if MISSING:
-    warnings.warn(
-        f"torch {th.__version__} lacks {', '.join(MISSING)}: DSAC takes the public fallbacks (the same numbers, "
-        "a slower update); see sb3_dsac/common/torch_private.py",
-        stacklevel=2,
-    )
+def warn_if_missing() -> None:
+    """Warn, naming them, when this torch lacks some of the private APIs (DSAC calls it as it builds a model)."""
+    if lacking := missing():
+        warnings.warn(
+            f"torch {th.__version__} lacks {', '.join(lacking)}: DSAC takes the public fallbacks (the same numbers, "
+            "a slower update); see sb3_dsac/common/torch_private.py",
+            stacklevel=3,
+        )
+
+
+def __getattr__(name: str) -> Any:
+    if name == "MISSING":  # the name of versions before the check waited for a model
+        return missing()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 _foreach_lerp_ = getattr(th, "_foreach_lerp_", None)
 _foreach_copy_ = getattr(th, "_foreach_copy_", None)

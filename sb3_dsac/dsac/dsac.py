@@ -438,6 +438,7 @@ class DSAC(OffPolicyAlgorithm):
                 # For this buffer only, not saved: a model loaded with or without VecNormalize chooses again
                 self.replay_buffer_kwargs = {"float32_observations": False, **given_kwargs}
         super()._setup_model()
+        torch_private.warn_if_missing()  # after SB3 built the optimisers: the probe's own costs nothing more
         self.replay_buffer_kwargs = given_kwargs
         self._create_aliases()
         self.batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
