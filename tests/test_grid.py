@@ -252,7 +252,12 @@ def test_sigusr1_asks_a_running_grid_point_for_a_checkpoint_that_resumes_exactly
     assert load_from_zip_file(run / "checkpoint" / "model.zip")[0]["num_timesteps"] == asked[0]
     uninterrupted = outcome(run)
     assert uninterrupted["steps"][0] == 1600  # the run trained on to its budget after the checkpoint
-    (run / "Pendulum-v1.zip").unlink()  # as if the process had been stopped right after its checkpoint
+    episodes = monitor_episodes(run)
+    assert len(episodes) == 8  # 1600 steps of 200-step episodes
+    # As if the process had been stopped after its checkpoint, where it trained on: no final model, its later episodes
+    # in the Monitor log, a later evaluation's model as the best, and evaluations.npz killed while being written
+    os.replace(run / "Pendulum-v1.zip", run / "best_model.zip")  # a model of 1600 steps
+    (run / "evaluations.npz").write_bytes((run / "evaluations.npz").read_bytes()[:100])
     rerun = subprocess.run(command, env=env, capture_output=True, text=True, timeout=600)
     assert rerun.returncode == 0, rerun.stdout[-3000:]
     assert f"Resuming Pendulum-v1 dsac seed 0 at {asked[0]} steps" in rerun.stdout
@@ -260,6 +265,14 @@ def test_sigusr1_asks_a_running_grid_point_for_a_checkpoint_that_resumes_exactly
     evaluations = np.load(run / "evaluations.npz")
     best = evaluations["timesteps"][np.argmax(evaluations["results"].mean(axis=1))]  # the first best, as EvalCallback
     assert load_from_zip_file(run / "best_model.zip")[0]["num_timesteps"] == best
+    assert monitor_episodes(run) == episodes  # each episode logged once, as without the stop
+
+
+def monitor_episodes(run: Path) -> list[tuple[str, str]]:
+    """The (return, length) of each episode in the run's Monitor log, in order."""
+    lines = (run / "0.monitor.csv").read_text().splitlines()
+    assert lines[0].startswith("#") and lines[1].startswith("r,l,t")
+    return [tuple(line.split(",")[:2]) for line in lines[2:]]
 
 
 def test_a_resumed_run_keeps_its_evaluations_to_the_checkpoint_and_their_best_return(tmp_path):
@@ -349,3 +362,25 @@ def test_a_grid_point_takes_ctrl_c_from_before_its_imports_and_stops_at_a_checkp
     rerun = subprocess.run(command, env=env, capture_output=True, text=True, timeout=600)
     assert rerun.returncode == 0 and "Resuming Pendulum-v1 dsac-t seed 0 at 0 steps" in rerun.stdout, rerun.stdout[-3000:]
     assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [100, 200, 300, 400]
+
+
+def test_a_checkpoint_without_copies_of_the_run_files_drops_only_a_best_model_from_after_it(tmp_path):
+    """Checkpoints written before they kept evaluations.npz and best_model.zip: the run's own files serve."""
+    import gymnasium as gym
+    from stable_baselines3.common.callbacks import EvalCallback
+
+    from sb3_dsac import DSAC
+    from zoo_scripts.grid_point import restore_run_files
+
+    folder = str(tmp_path)
+    evaluation = EvalCallback(gym.make("Pendulum-v1"), eval_freq=100, log_path=folder, best_model_save_path=folder)
+    (tmp_path / "checkpoint").mkdir()
+    np.savez(tmp_path / "evaluations.npz", timesteps=[100, 200, 300], results=[[-3.0], [-1.0], [-2.0]], ep_lengths=[[1]] * 3)
+    model = DSAC("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8]))
+    model.num_timesteps = 200
+    model.save(tmp_path / "best_model.zip")
+    restore_run_files(tmp_path / "checkpoint", evaluation, num_timesteps=250)
+    assert evaluation.evaluations_timesteps == [100, 200] and evaluation.best_mean_reward == -1.0
+    assert (tmp_path / "best_model.zip").is_file()  # from the evaluation at 200: before the checkpoint, kept
+    restore_run_files(tmp_path / "checkpoint", evaluation, num_timesteps=150)
+    assert evaluation.evaluations_timesteps == [100] and not (tmp_path / "best_model.zip").exists()

@@ -166,11 +166,14 @@ class ExactCheckpoint(BaseCallback):
     ``evaluation``'s env) every ``save_freq`` env steps, at the start of a rollout: after the previous
     ``train()``, so a resumed run repeats no update and skips none. The run's trace goes with them.
 
-    The checkpoint is replaced as a whole: its files are written into ``<folder>_new``, then the
-    previous checkpoint is renamed to ``<folder>_old``, ``<folder>_new`` to ``<folder>`` and
-    ``<folder>_old`` removed. A process killed at any point leaves one complete checkpoint, the
-    previous or the new one, never a model of one step next to a replay buffer of another;
-    :func:`finish_interrupted_save` tidies up before a resume.
+    The checkpoint is replaced as a whole: its files are written into ``<folder>_new`` and flushed to
+    disk (fsync, so that a machine switched off right after a save keeps it), then the previous
+    checkpoint is renamed to ``<folder>_old``, ``<folder>_new`` to ``<folder>`` and ``<folder>_old``
+    removed. A process killed at any point leaves one complete checkpoint, the previous or the new one,
+    never a model of one step next to a replay buffer of another; :func:`finish_interrupted_save`
+    tidies up before a resume. The checkpoint also keeps the run's ``evaluations.npz`` and
+    ``best_model.zip`` as of its step (:data:`RUN_FILES`), which a resume puts back: a process that
+    trained on after it may have left them half-written, or holding a later evaluation's model.
 
     ``asked``, when given, asks for a checkpoint out of turn: set (by a signal handler, say), it
     makes the next rollout start save one and is cleared. ``stopping``, when set with it, ends training
@@ -214,10 +217,62 @@ class ExactCheckpoint(BaseCallback):
         self.model.save_replay_buffer(new / "replay_buffer.pkl")
         self.trace.save(new / "trace.json")
         save_run_state(new / RUN_STATE, self.model, self.evaluation.eval_env)
+        for name, path in run_files(self.evaluation).items():
+            if path.is_file():
+                shutil.copyfile(path, new / name)
+        for path in (*new.iterdir(), new):
+            fsync(path)
         if self.folder.exists():
             os.rename(self.folder, old)
         os.rename(new, self.folder)
+        fsync(self.folder.parent)  # the renames
         shutil.rmtree(old, ignore_errors=True)
+
+
+#: The run's files that a checkpoint keeps a copy of (:func:`run_files`), by their name in the checkpoint
+RUN_FILES = ("evaluations.npz", "best_model.zip")
+
+
+def run_files(evaluation: EvalCallback) -> dict[str, Path]:
+    """Where ``evaluation`` writes the files of :data:`RUN_FILES` (the run's folder, under rl-zoo3)."""
+    paths = {}
+    if evaluation.log_path is not None:
+        paths["evaluations.npz"] = Path(f"{evaluation.log_path}.npz")
+    if evaluation.best_model_save_path is not None:
+        paths["best_model.zip"] = Path(evaluation.best_model_save_path) / "best_model.zip"
+    return paths
+
+
+def fsync(path: Path) -> None:
+    """Flush a file's, or a folder's entries', writes to disk."""
+    descriptor = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(descriptor)
+    finally:
+        os.close(descriptor)
+
+
+def restore_run_files(checkpoint: Path, evaluation: EvalCallback, num_timesteps: int) -> None:
+    """
+    Put back the run's evaluations up to the checkpoint and its best model as of then (:data:`RUN_FILES`). A
+    checkpoint without its copies (written before it kept them) leaves the run's files as they are and reads the
+    evaluations from them, except a best model from after the checkpoint, which it removes: its evaluation is
+    taken again.
+    """
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    paths = run_files(evaluation)
+    if "evaluations.npz" in paths:
+        saved = checkpoint / "evaluations.npz"
+        source = saved if saved.is_file() else paths["evaluations.npz"]
+        if source.is_file():
+            restore_evaluations(evaluation, source, num_timesteps)
+    if "best_model.zip" in paths:
+        best, saved = paths["best_model.zip"], checkpoint / "best_model.zip"
+        if saved.is_file():
+            shutil.copyfile(saved, best)
+        elif best.is_file() and load_from_zip_file(best, load_data=True)[0]["num_timesteps"] > num_timesteps:
+            best.unlink()
 
 
 def finish_interrupted_save(checkpoint: Path) -> None:
@@ -298,9 +353,14 @@ def main() -> None:
         )  # an exact resume keeps the saved last observation: its envs are put back where they were
         model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
         evaluation.n_calls = model.num_timesteps // model.n_envs  # it evaluates every eval_freq calls of step()
-        if (save_path / "evaluations.npz").is_file():
-            restore_evaluations(evaluation, save_path / "evaluations.npz", model.num_timesteps)
+        restore_run_files(checkpoint, evaluation, model.num_timesteps)
         print(f"Resuming {args.env} {args.variant} seed {args.seed} at {model.num_timesteps} steps", flush=True)
+        if not exact:
+            print(
+                f"{checkpoint} has no {RUN_STATE} (written before checkpoints kept it): the run goes on with fresh "
+                "envs and random generators, not exactly as it would have without the stop",
+                flush=True,
+            )
     remaining = args.n_timesteps - model.num_timesteps
     saved_trace = checkpoint / "trace.json"
     trace = RunTrace(args.trace_freq, json.loads(saved_trace.read_text()) if resuming and saved_trace.is_file() else None)

@@ -10,7 +10,9 @@ A checkpoint of ``grid_point`` saves, next to ``model.zip`` and ``replay_buffer.
   unwrapped env: the plain data of each layer (``TimeLimit``'s elapsed steps, ``Monitor``'s episode counters,
   ``OrderEnforcing``'s reset flag, the env's own state and ``np_random``, a DummyVecEnv's buffers and its seeds
   still to apply) and a MuJoCo env's whole ``MjData`` (positions, velocities, the solver's warm start and the
-  derived quantities its next reward reads, such as the bodies' centres of mass).
+  derived quantities its next reward reads, such as the bodies' centres of mass);
+- the length of each training env's ``Monitor`` log: the process that stopped after the checkpoint logged
+  episodes that the resumed run plays again, and the resume cuts the log back to the checkpoint's episodes.
 
 Saved at the start of a rollout and restored just before ``learn()`` continues, the run takes the same actions,
 gets the same observations and rewards, samples the same batches and evaluates on the same episodes as the run
@@ -18,6 +20,7 @@ that did not stop.
 """
 
 import copy
+import os
 import pickle
 import random
 from collections import deque
@@ -112,6 +115,34 @@ def set_vec_env_state(venv: VecEnv, states: list[dict[str, Any]]) -> None:
             _set_layer_state(e, state)
 
 
+def _monitor_logs(venv: VecEnv) -> list[Any]:
+    """The open log file of each env's ``Monitor`` that writes one, in the order of the envs."""
+    from stable_baselines3.common.monitor import Monitor
+
+    layers = (layer for env in _vec_layers(venv)[-1].envs for layer in _layers(env))
+    return [layer.results_writer.file_handler for layer in layers if isinstance(layer, Monitor) and layer.results_writer]
+
+
+def monitor_log_sizes(venv: VecEnv) -> list[int]:
+    """The size in bytes of each Monitor log of ``venv`` (flushed first)."""
+    sizes = []
+    for log in _monitor_logs(venv):
+        log.flush()
+        sizes.append(os.fstat(log.fileno()).st_size)
+    return sizes
+
+
+def trim_monitor_logs(venv: VecEnv, sizes: list[int]) -> None:
+    """Cut each Monitor log of ``venv`` (which a resumed run appends to) back to its size at the checkpoint."""
+    logs = _monitor_logs(venv)
+    if len(logs) != len(sizes):
+        raise ValueError(f"the checkpoint recorded {len(sizes)} Monitor logs, this run writes {len(logs)}")
+    for log, size in zip(logs, sizes, strict=True):
+        log.flush()
+        if os.fstat(log.fileno()).st_size > size:
+            os.truncate(log.name, size)  # the log is opened to append: its next line goes to the new end
+
+
 def save_run_state(path: Path, model: BaseAlgorithm, eval_env: VecEnv | None) -> None:
     """Write the random generators' state and the envs' of ``model`` and of ``eval_env`` to ``path``."""
     state = dict(
@@ -122,6 +153,7 @@ def save_run_state(path: Path, model: BaseAlgorithm, eval_env: VecEnv | None) ->
         action_space=model.action_space,  # its generator draws the actions before learning_starts
         train_env=vec_env_state(model.get_env()),
         eval_env=None if eval_env is None else vec_env_state(eval_env),
+        monitor_logs=monitor_log_sizes(model.get_env()),
     )
     path.write_bytes(pickle.dumps(state))
 
@@ -135,6 +167,8 @@ def restore_run_state(path: Path, model: BaseAlgorithm, eval_env: VecEnv | None)
     if state["num_timesteps"] != model.num_timesteps:
         raise ValueError(f"{path} holds the run at step {state['num_timesteps']}, its model is at {model.num_timesteps}")
     set_vec_env_state(model.get_env(), state["train_env"])
+    if "monitor_logs" in state:  # checkpoints written before it was recorded leave the log as it is
+        trim_monitor_logs(model.get_env(), state["monitor_logs"])
     if eval_env is not None and state["eval_env"] is not None:
         set_vec_env_state(eval_env, state["eval_env"])
     model.action_space = state["action_space"]
