@@ -225,14 +225,18 @@ def test_a_run_killed_anywhere_in_a_checkpoints_save_keeps_one_complete_checkpoi
     assert sorted(path.name for path in tmp_path.iterdir()) == ["checkpoint"]
 
 
-def test_sigusr1_asks_a_running_grid_point_for_a_checkpoint_that_resumes_exactly(tmp_path):
-    """``kill -USR1``: a checkpoint at the next rollout start, far from any periodic one, and training goes on."""
+@pytest.mark.parametrize("algo, n_envs", [("dsac", 1), ("dsac", 2), ("sac", 1)])
+def test_sigusr1_asks_a_running_grid_point_for_a_checkpoint_that_resumes_exactly(tmp_path, algo, n_envs):
+    """
+    ``kill -USR1``: a checkpoint at the next rollout start, far from any periodic one, and training goes on. With
+    several envs (the paper protocols run 6) and for SB3's SAC (the learning benchmark's baseline rows) too.
+    """
     import signal
 
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    overrides = dict(learning_starts=50, policy_kwargs="dict(net_arch=[32])")
+    overrides = dict(learning_starts=50, policy_kwargs="dict(net_arch=[32])", n_envs=n_envs)
     command = [
-        sys.executable, "-m", "zoo_scripts.grid_point", "--env", "Pendulum-v1", "--variant", "dsac", "--algo", "dsac",
+        sys.executable, "-m", "zoo_scripts.grid_point", "--env", "Pendulum-v1", "--variant", algo, "--algo", algo,
         "--seed", "0", "-f", str(tmp_path), "-n", "1600", "--eval-freq", "400", "--eval-episodes", "1",
         "--checkpoint-freq", str(10**6), "--hyperparams-json", json.dumps(overrides),
     ]  # fmt: skip
@@ -248,19 +252,19 @@ def test_sigusr1_asks_a_running_grid_point_for_a_checkpoint_that_resumes_exactly
     asked = [int(line.split()[2]) for line in lines if line.startswith("Checkpoint at")]
     assert len(asked) == 1 and 400 <= asked[0] < 1600, asked  # without the signal: no checkpoint before 10**6 steps
 
-    run = tmp_path / "Pendulum-v1" / "dsac" / "seed0" / "dsac" / "Pendulum-v1_1"
+    run = tmp_path / "Pendulum-v1" / algo / "seed0" / algo / "Pendulum-v1_1"
     assert load_from_zip_file(run / "checkpoint" / "model.zip")[0]["num_timesteps"] == asked[0]
     uninterrupted = outcome(run)
     assert uninterrupted["steps"][0] == 1600  # the run trained on to its budget after the checkpoint
     episodes = monitor_episodes(run)
-    assert len(episodes) == 8  # 1600 steps of 200-step episodes
+    assert len(episodes) == 8  # 1600 steps of 200-step episodes, over the envs
     # As if the process had been stopped after its checkpoint, where it trained on: no final model, its later episodes
     # in the Monitor log, a later evaluation's model as the best, and evaluations.npz killed while being written
     os.replace(run / "Pendulum-v1.zip", run / "best_model.zip")  # a model of 1600 steps
     (run / "evaluations.npz").write_bytes((run / "evaluations.npz").read_bytes()[:100])
     rerun = subprocess.run(command, env=env, capture_output=True, text=True, timeout=600)
     assert rerun.returncode == 0, rerun.stdout[-3000:]
-    assert f"Resuming Pendulum-v1 dsac seed 0 at {asked[0]} steps" in rerun.stdout
+    assert f"Resuming Pendulum-v1 {algo} seed 0 at {asked[0]} steps" in rerun.stdout
     assert_same_run(outcome(run), uninterrupted)
     evaluations = np.load(run / "evaluations.npz")
     best = evaluations["timesteps"][np.argmax(evaluations["results"].mean(axis=1))]  # the first best, as EvalCallback
@@ -268,11 +272,14 @@ def test_sigusr1_asks_a_running_grid_point_for_a_checkpoint_that_resumes_exactly
     assert monitor_episodes(run) == episodes  # each episode logged once, as without the stop
 
 
-def monitor_episodes(run: Path) -> list[tuple[str, str]]:
-    """The (return, length) of each episode in the run's Monitor log, in order."""
-    lines = (run / "0.monitor.csv").read_text().splitlines()
-    assert lines[0].startswith("#") and lines[1].startswith("r,l,t")
-    return [tuple(line.split(",")[:2]) for line in lines[2:]]
+def monitor_episodes(run: Path) -> list[tuple[str, str, str]]:
+    """(env, return, length) of each episode in the run's Monitor logs (one per env), in order."""
+    episodes = []
+    for log in sorted(run.glob("*.monitor.csv")):
+        lines = log.read_text().splitlines()
+        assert lines[0].startswith("#") and lines[1].startswith("r,l,t")
+        episodes += [(log.name, *line.split(",")[:2]) for line in lines[2:]]
+    return episodes
 
 
 def test_a_resumed_run_keeps_its_evaluations_to_the_checkpoint_and_their_best_return(tmp_path):
