@@ -1223,7 +1223,9 @@ def cost_table(folder: Path, protocol: str) -> str:
         return ""
     lines += [
         "",
-        "CPU seconds are the run process's own (`time.process_time`, one thread), evaluations included. The medians to "
+        "CPU seconds are the run process's own (`time.process_time`, one thread), evaluations included; a resumed "
+        "run's go on from its checkpoint's, so they are what the run would have taken without the stop (the start-up "
+        "of each process, and what a stopped process trained after its last checkpoint, are left out). The medians to "
         "the return count a seed that never reached it as never (`-` when half of them or more never did); env steps "
         "to it do not depend on the machine.",
     ]
