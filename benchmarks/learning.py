@@ -1195,7 +1195,7 @@ def cost_table(folder: Path, protocol: str) -> str:
     )
     lines = ["| row | " + " | ".join(columns) + " | seeds with a trace |", "|" + "---|" * (len(columns) + 2)]
     for source, row, _ in table_rows(protocol):
-        hours, rates, reached, traced = [], [], [], 0
+        hours, rates, steps_to, hours_to, traced = [], [], [], [], 0
         for seed in PROTOCOLS[source].seeds:
             records, run = record_part(folder, source, row, seed, "trace"), evaluations(folder, source, row, seed)
             if not records or run is None:
@@ -1208,16 +1208,15 @@ def cost_table(folder: Path, protocol: str) -> str:
                 steps, returns = run
                 first = np.flatnonzero(returns >= target)
                 # A seed that never got there counts as never (inf): the median is over every seed
-                at = float(steps[first[0]]) if len(first) else np.inf
-                reached.append((cpu_at(records, at) / 3600 if len(first) else np.inf, at))
+                steps_to.append(float(steps[first[0]]) if len(first) else np.inf)
+                hours_to.append(cpu_at(records, steps_to[-1]) / 3600 if len(first) else np.inf)
         if not traced:
             continue
         cells = [f"{np.median(hours):.2f} [{min(hours):.2f}, {max(hours):.2f}]", f"{np.median(rates):.1f}"]
         if target is not None:
-            got = sum(np.isfinite(h) for h, _ in reached)
-            cpu, steps_to = (np.median([r[i] for r in reached]) for i in (0, 1))
+            got, cpu, step = int(np.isfinite(steps_to).sum()), np.median(hours_to), np.median(steps_to)
             cells.append(f"{cpu:.2f} ({got} of {traced})" if np.isfinite(cpu) else f"- ({got} of {traced})")
-            cells.append(f"{steps_to:,.0f}" if np.isfinite(steps_to) else "-")
+            cells.append(f"{step:,.0f}" if np.isfinite(step) else "-")
         lines.append(f"| {row_label(protocol, source, row)} | " + " | ".join(cells) + f" | {traced} |")
     if len(lines) == 2:
         return ""

@@ -172,7 +172,7 @@ class ExactCheckpoint(BaseCallback):
     removed. A process killed at any point leaves one complete checkpoint, the previous or the new one,
     never a model of one step next to a replay buffer of another; :func:`finish_interrupted_save`
     tidies up before a resume. The checkpoint also keeps the run's ``evaluations.npz`` and
-    ``best_model.zip`` as of its step (:data:`RUN_FILES`), which a resume puts back: a process that
+    ``best_model.zip`` as of its step (:func:`run_files`), which a resume puts back: a process that
     trained on after it may have left them half-written, or holding a later evaluation's model.
 
     ``asked``, when given, asks for a checkpoint out of turn: set (by a signal handler, say), it
@@ -229,12 +229,11 @@ class ExactCheckpoint(BaseCallback):
         shutil.rmtree(old, ignore_errors=True)
 
 
-#: The run's files that a checkpoint keeps a copy of (:func:`run_files`), by their name in the checkpoint
-RUN_FILES = ("evaluations.npz", "best_model.zip")
-
-
 def run_files(evaluation: EvalCallback) -> dict[str, Path]:
-    """Where ``evaluation`` writes the files of :data:`RUN_FILES` (the run's folder, under rl-zoo3)."""
+    """
+    The run's files that a checkpoint keeps a copy of, by their name in the checkpoint: where ``evaluation`` writes
+    ``evaluations.npz`` and ``best_model.zip`` (the run's folder, under rl-zoo3).
+    """
     paths = {}
     if evaluation.log_path is not None:
         paths["evaluations.npz"] = Path(f"{evaluation.log_path}.npz")
@@ -254,7 +253,7 @@ def fsync(path: Path) -> None:
 
 def restore_run_files(checkpoint: Path, evaluation: EvalCallback, num_timesteps: int) -> None:
     """
-    Put back the run's evaluations up to the checkpoint and its best model as of then (:data:`RUN_FILES`). A
+    Put back the run's evaluations up to the checkpoint and its best model as of then (:func:`run_files`). A
     checkpoint without its copies (written before it kept them) leaves the run's files as they are and reads the
     evaluations from them, except a best model from after the checkpoint, which it removes: its evaluation is
     taken again.

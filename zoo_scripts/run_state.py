@@ -123,13 +123,15 @@ def _monitor_logs(venv: VecEnv) -> list[Any]:
     return [layer.results_writer.file_handler for layer in layers if isinstance(layer, Monitor) and layer.results_writer]
 
 
+def _size(log: Any) -> int:
+    """The size in bytes of an open log file, flushed first."""
+    log.flush()
+    return os.fstat(log.fileno()).st_size
+
+
 def monitor_log_sizes(venv: VecEnv) -> list[int]:
-    """The size in bytes of each Monitor log of ``venv`` (flushed first)."""
-    sizes = []
-    for log in _monitor_logs(venv):
-        log.flush()
-        sizes.append(os.fstat(log.fileno()).st_size)
-    return sizes
+    """The size in bytes of each Monitor log of ``venv``."""
+    return [_size(log) for log in _monitor_logs(venv)]
 
 
 def trim_monitor_logs(venv: VecEnv, sizes: list[int]) -> None:
@@ -138,8 +140,7 @@ def trim_monitor_logs(venv: VecEnv, sizes: list[int]) -> None:
     if len(logs) != len(sizes):
         raise ValueError(f"the checkpoint recorded {len(sizes)} Monitor logs, this run writes {len(logs)}")
     for log, size in zip(logs, sizes, strict=True):
-        log.flush()
-        if os.fstat(log.fileno()).st_size > size:
+        if _size(log) > size:
             os.truncate(log.name, size)  # the log is opened to append: its next line goes to the new end
 
 
