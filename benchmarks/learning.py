@@ -67,6 +67,7 @@ from zoo_scripts.runner import (  # noqa: E402
     run_queue,
     with_repository_on_path,
 )
+from zoo_scripts.tb_scalars import run_scalars  # noqa: E402
 
 #: The finished runs' evaluations, committed (see the module docstring)
 ARCHIVE = ROOT / "docs" / "results" / "learning_runs"
@@ -561,34 +562,18 @@ def logs_critic(protocol: str, row: str) -> bool:
 def critic_scalars(run: Path) -> dict[str, list[list[float]]] | None:
     """
     :data:`CRITIC_KEYS` over a run, ``[[step, value], ...]`` each, from the tensorboard log grid_point writes beside
-    the run folder (one event file per process that trained it), the last value logged in each :data:`CRITIC_EVERY`
-    span. A process's values replace what an earlier one logged from the step it began at on (an earlier process
-    killed after its last checkpoint logged steps that its successor trained again). None when no log holds them
-    or tensorboard is not installed.
+    the run folder (one event file per process that trained it, merged by :func:`~zoo_scripts.tb_scalars.run_scalars`:
+    a resumed process's values replace what the stopped one logged past its checkpoint), the last value logged in
+    each :data:`CRITIC_EVERY` span. None when no log holds them or tensorboard is not installed.
     """
     try:
-        from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+        series = run_scalars(run.parent.parent / "tb", CRITIC_KEYS)
     except ImportError:
         return None
-    logs = []
-    for path in (run.parent.parent / "tb").glob("*/*/events.out.tfevents.*"):
-        accumulator = EventAccumulator(str(path), size_guidance={"scalars": 0})
-        accumulator.Reload()
-        tags = accumulator.Tags()["scalars"]
-        events = {key: accumulator.Scalars(key) for key in CRITIC_KEYS if key in tags}  # a listed tag has events
-        if events:
-            logs.append((min(scalars[0].wall_time for scalars in events.values()), events))
-    if not logs:
+    if not series:
         return None
-    series: dict[str, dict[int, float]] = {key: {} for key in CRITIC_KEYS}
-    for _, events in sorted(logs, key=lambda log: log[0]):
-        for key, scalars in events.items():
-            kept = {step: value for step, value in series[key].items() if step < scalars[0].step}
-            series[key] = kept | {e.step: e.value for e in scalars}
     result = {}
     for key, values in series.items():
-        if not values:  # a key the run's DSAC did not log yet
-            continue
         last = {step // CRITIC_EVERY: (step, value) for step, value in sorted(values.items())}
         result[key] = [[step, float(f"{value:.5g}")] for step, value in last.values()]
     return result

@@ -93,6 +93,25 @@ def test_grid_runs_each_point_once_skips_finished_ones_and_resumes_an_interrupte
     assert (run_folder(tmp_path, "lin-decay", 0) / "Pendulum-v1.zip").is_file()
 
 
+def test_a_resumed_runs_critic_loss_curve_has_each_step_once_from_the_process_that_trained_last(tmp_path):
+    from stable_baselines3.common.logger import configure
+
+    from zoo_scripts import plot_grid
+
+    run = run_folder(tmp_path, "dsac-t", 0)
+    run.mkdir(parents=True)
+    # the first process logged up to 900 and was killed; the second resumed at its checkpoint at 600
+    for process, (steps, loss) in enumerate(((range(100, 1000, 100), 1.0), (range(600, 1200, 100), 2.0)), start=1):
+        logger = configure(str(run.parents[1] / "tb" / "Pendulum-v1" / f"DSAC_{process}"), ["tensorboard"])
+        for step in steps:
+            logger.record("train/critic_loss", loss)
+            logger.dump(step)
+        logger.close()
+    steps, losses = plot_grid.critic_losses(run, max_steps=1000)
+    assert steps.tolist() == list(range(100, 1100, 100))
+    assert losses.tolist() == [1.0] * 5 + [2.0] * 5
+
+
 def test_two_workers_on_one_store_run_each_point_exactly_once(tmp_path):
     store = str(tmp_path / "queue.log")
     shared = ["--storage", store, "--study-name", "shared"]

@@ -24,6 +24,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from zoo_scripts.tb_scalars import run_scalars
+
 
 def runs(folder: Path) -> dict[str, dict[str, list[Path]]]:
     """``{env: {variant: [run folder of each seed]}}`` of the finished grid points."""
@@ -85,21 +87,13 @@ def plot_returns(env_id: str, variants: dict[str, list[Path]], smooth: int, outp
 
 
 def critic_losses(run: Path, max_steps: int) -> tuple[np.ndarray, np.ndarray]:
-    """``train/critic_loss`` of a run from its tensorboard events (steps, values)."""
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    point = run.parents[1]
-    steps, values = [], []
-    for events in sorted((point / "tb").rglob("events.out.tfevents.*")):
-        accumulator = EventAccumulator(str(events), size_guidance={"scalars": 0})
-        accumulator.Reload()
-        if "train/critic_loss" in accumulator.Tags()["scalars"]:
-            for event in accumulator.Scalars("train/critic_loss"):
-                if event.step <= max_steps:
-                    steps.append(event.step)
-                    values.append(event.value)
-    order = np.argsort(steps)
-    return np.array(steps)[order], np.array(values)[order]
+    """
+    ``train/critic_loss`` of a run up to ``max_steps`` from its tensorboard events (steps, values), a resumed
+    run's steps once each (:func:`~zoo_scripts.tb_scalars.run_scalars`).
+    """
+    losses = run_scalars(run.parents[1] / "tb", ["train/critic_loss"]).get("train/critic_loss", {})
+    steps = sorted(step for step in losses if step <= max_steps)
+    return np.array(steps), np.array([losses[step] for step in steps])
 
 
 def plot_critic_loss(env_id: str, variants: dict[str, list[Path]], max_steps: int, output: Path) -> None:
