@@ -1,10 +1,11 @@
 # DSAC hyperparameters for rl-zoo3 (`python -m rl_zoo3.train --algo dsac --env <id>`).
 #
-# MuJoCo tasks without a paper result run the DSAC-T baseline with the DSAC defaults (DSAC-T's
-# losses, SB3 SAC's update schedule: lr 3e-4, policy_delay 1) on SAC's 2 x 256 ReLU networks and
-# the 1e4-step warm-up of rl-zoo3's SAC and TQC presets. Humanoid and Swimmer carry the paper's
-# Table 2 set (5 x 256 GELU, buffer 5e5, batch 256, gamma 0.99, policy delay 2, tau 0.001,
-# reward scale 0.2, clip bound 10, 6 actor envs) with the variant the paper reports best, the
+# MuJoCo tasks without a paper result run the DSAC-T baseline with the DSAC defaults (the DSAC-T
+# reference's July-2025 critic loss, SB3 SAC's update schedule: lr 3e-4, policy_delay 1) on SAC's
+# 2 x 256 ReLU networks and the 1e4-step warm-up of rl-zoo3's SAC and TQC presets. Humanoid and
+# Swimmer carry the paper's Table 2 set (5 x 256 GELU, buffer 5e5, batch 256, gamma 0.99, policy
+# delay 2, tau 0.001, reward scale 0.2, clip bound 10, 6 actor envs, the paper's critic loss) with
+# the variant the paper reports best, the
 # exponential variance-adaptive controller, as a YAML callback (measured here: see Humanoid-v4).
 # The other four variants of the paper are `-params` overrides (docs: guide/rl_zoo.md), for
 # example the DSAC-T baseline:
@@ -39,6 +40,7 @@ paper-table-2: &paper-table-2
   tau: 0.001
   reward_scale: 0.2
   clip_bound: 10.0
+  critic_loss: dsac-t
   learning_starts: 10000
   policy_kwargs: "dict(net_arch=[256, 256, 256, 256, 256], activation_fn=nn.GELU)"
   callback:

@@ -1,5 +1,6 @@
 """Files saved by sb3-dsac 0.1.0 load and behave as they did (``tests/data``, made by that version)."""
 
+import io
 import json
 from pathlib import Path
 
@@ -10,6 +11,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_dsac import DSAC
 from sb3_dsac.callbacks import ExponentialAdaptiveAlpha
+from sb3_dsac.common.gaussian import DEFAULT_CRITIC_LOSS, gaussian_critic_loss
 
 DATA = Path(__file__).resolve().parent / "data"
 EXPECTED = json.loads((DATA / "dsac-0.1.0-expected.json").read_text())
@@ -37,6 +39,25 @@ def test_a_saved_model_loads_with_its_state(version, kind):
     # The optimiser of alpha holds the loaded tensor
     assert model.ent_coef_optimizer.param_groups[0]["params"][0] is model.log_ent_coef
     assert "ent_coef_frozen" not in model.__dict__
+
+
+@pytest.mark.parametrize("kind", ["gaussian", "quantile"])
+@pytest.mark.parametrize("version", ["0.1.0", MAIN])
+def test_a_saved_model_keeps_the_critic_loss_it_trained_with(version, kind):
+    """
+    The Gaussian critics of both files trained with the paper's loss, the default then (0.1.0's file names no loss);
+    a quantile critic's file names the then default, no option of that critic, and loads at today's.
+    """
+    model = DSAC.load(DATA / f"dsac-{version}-{kind}.zip")
+    if kind == "gaussian":
+        assert model.critic_loss == "dsac-t" and model.returns.loss_fn is gaussian_critic_loss
+    else:
+        assert model.critic_loss == DEFAULT_CRITIC_LOSS
+    # Saved again, it keeps it
+    again = io.BytesIO()
+    model.save(again)
+    again.seek(0)
+    assert DSAC.load(again).critic_loss == model.critic_loss
 
 
 def test_a_controller_resumes_from_a_version_0_1_0_file(tmp_path):

@@ -329,7 +329,7 @@ BAD_ARGUMENTS = [
     (dict(learning_starts=-1), "learning_starts must be an integer >= 0"),
     (dict(gradient_steps=-2), r"gradient_steps must be an integer >= 0, or -1"),
     (dict(clip_bound=5.0, critic_type="quantile"), "clip_bound=5.0 needs critic_type='gaussian'"),
-    (dict(critic_loss="dsac-t-2025", critic_type="quantile"), "critic_loss='dsac-t-2025' needs critic_type='gaussian'"),
+    (dict(critic_loss="dsac-t", critic_type="quantile"), "critic_loss='dsac-t' needs critic_type='gaussian'"),
     (dict(critic_loss="mse"), r"critic_loss must be one of \('dsac-t', 'dsac-t-2025'\)"),
     (dict(n_quantiles=10), "n_quantiles=10 needs critic_type='quantile'"),
     (dict(learning_rate=-1e-3), "learning_rate must be a float >= 0 or a schedule"),

@@ -1,5 +1,7 @@
 """The DSAC-T formulas of sb3_dsac.common.gaussian on hand-made tensors."""
 
+import io
+
 import pytest
 import torch as th
 
@@ -210,18 +212,25 @@ def test_each_critic_loss_trains_the_mean_to_the_terminal_reward(silent_logger, 
     assert mean.mean().item() == pytest.approx(0.5, abs=0.03)
 
 
-def test_the_critic_loss_choice_is_saved_and_loaded(tmp_path):
+@pytest.mark.parametrize("critic_loss", ["dsac-t", "dsac-t-2025", None])
+def test_the_critic_loss_choice_is_saved_and_loaded(tmp_path, critic_loss):
     from sb3_dsac import DSAC
-    from sb3_dsac.common.gaussian import gaussian_critic_loss_2025 as loss_2025
+    from sb3_dsac.common.gaussian import gaussian_critic_loss, gaussian_critic_loss_2025
 
-    model = DSAC(
-        "MlpPolicy", "Pendulum-v1", critic_loss="dsac-t-2025", tau=0.02, learning_starts=50, policy_kwargs=dict(net_arch=[8])
-    )
+    chosen = {} if critic_loss is None else dict(critic_loss=critic_loss)
+    model = DSAC("MlpPolicy", "Pendulum-v1", tau=0.02, learning_starts=50, policy_kwargs=dict(net_arch=[8]), **chosen)
+    expected = critic_loss or "dsac-t-2025"  # the default
+    assert model.critic_loss == expected
     model.learn(80)
     model.save(tmp_path / "model.zip")
-    loaded = DSAC.load(tmp_path / "model.zip")
-    assert loaded.critic_loss == "dsac-t-2025" and loaded.returns.loss_fn is loss_2025
-    assert loaded.tau_b is None and loaded.tau == 0.02
+    # From the path (without its suffix, as SB3 finds it) and from a file object
+    for source in (tmp_path / "model", io.BytesIO((tmp_path / "model.zip").read_bytes())):
+        loaded = DSAC.load(source)
+        assert loaded.critic_loss == expected
+        assert loaded.returns.loss_fn is (gaussian_critic_loss_2025 if expected == "dsac-t-2025" else gaussian_critic_loss)
+        assert loaded.tau_b is None and loaded.tau == 0.02
+    # An argument of load wins over the file's
+    assert DSAC.load(tmp_path / "model.zip", critic_loss="dsac-t").returns.loss_fn is gaussian_critic_loss
 
 
 def learned_return(critic_loss: str, gamma: float, steps: int = 3000, batch: int = 256) -> tuple[float, float]:

@@ -26,6 +26,10 @@ HUBER_DELTA = 50.0
 WEIGHT_CLAMP = (0.1, 10.0)
 #: The critic losses :class:`GaussianReturns` offers.
 CRITIC_LOSSES = ("dsac-t", "dsac-t-2025")
+#: The default critic loss (DSAC's and :class:`GaussianReturns`')
+DEFAULT_CRITIC_LOSS = "dsac-t-2025"
+#: The default before it: what the Gaussian critics of files that name no loss (0.1.0's) trained with
+LEGACY_CRITIC_LOSS = "dsac-t"
 
 
 def sample_returns(mean: th.Tensor, std: th.Tensor) -> th.Tensor:
@@ -159,13 +163,13 @@ class GaussianReturns(ReturnDistribution):
 
     :param clip_bound: Clipping boundary b of the sampled target: ``"adaptive"``
         (``b_i = 3 sigma_bar_i``, DSAC-T) or a float (fixed, the older DSAC's ``b = 10``)
-    :param critic_loss: ``"dsac-t"`` (:func:`gaussian_critic_loss`, the loss of the DSAC-T paper and of the
-        reference code before July 2025) or ``"dsac-t-2025"`` (:func:`gaussian_critic_loss_2025`)
+    :param critic_loss: ``"dsac-t-2025"`` (:func:`gaussian_critic_loss_2025`, the default) or ``"dsac-t"``
+        (:func:`gaussian_critic_loss`, the loss of the DSAC-T paper and of the reference code before July 2025)
     """
 
     options: ClassVar[tuple[str, ...]] = ("clip_bound", "critic_loss")
 
-    def __init__(self, clip_bound: str | float = "adaptive", critic_loss: str = "dsac-t") -> None:
+    def __init__(self, clip_bound: str | float = "adaptive", critic_loss: str = DEFAULT_CRITIC_LOSS) -> None:
         if critic_loss not in CRITIC_LOSSES:
             raise ValueError(f"critic_loss must be one of {CRITIC_LOSSES} with the Gaussian critic, got {critic_loss!r}")
         self.clip_bound = clip_bound

@@ -3,7 +3,9 @@
 import contextlib
 import inspect
 import io
+import json
 import pathlib
+import zipfile
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from typing import Any, ClassVar, NamedTuple, TypeVar
@@ -17,6 +19,7 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import is_image_space
+from stable_baselines3.common.save_util import open_path
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples
 from stable_baselines3.common.utils import get_parameters_by_name, update_learning_rate
 
@@ -27,6 +30,7 @@ from sb3_dsac.common.checks import is_finite_number, is_non_negative_int, is_pos
 from sb3_dsac.common.critic_types import CRITIC_TYPES, check_critic_type
 from sb3_dsac.common.distribution import ReturnDistribution, SoftTDTarget, update_running_std
 from sb3_dsac.common.entropy import ENTROPY_UNITS, EntropyCoefficient, initial_ent_coef, log_prob_shift
+from sb3_dsac.common.gaussian import DEFAULT_CRITIC_LOSS, LEGACY_CRITIC_LOSS
 from sb3_dsac.common.optim import optimizer_step, zero_grad
 from sb3_dsac.common.risk import RiskMeasure
 from sb3_dsac.dsac.policies import CnnPolicy, DSACActor, DSACPolicy, MlpPolicy, MultiInputPolicy
@@ -55,6 +59,45 @@ def float32_matmul_precision(precision: str | None) -> Iterator[None]:
         yield
     finally:
         th.set_float32_matmul_precision(previous)
+
+
+def saved_settings(path: str | pathlib.Path | io.BufferedIOBase) -> dict[str, Any]:
+    """
+    The plain (JSON) entries of a saved model's ``data``, read without loading the model; ``{}`` where the file
+    cannot be read that way (SB3's ``load`` then says why). A file object is left where it was.
+    """
+    try:
+        file = open_path(path, "r", suffix="zip")
+    except (OSError, TypeError, ValueError):
+        return {}
+    position = file.tell()
+    try:
+        with zipfile.ZipFile(file) as archive:
+            data = json.loads(archive.read("data"))
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return {}
+    finally:
+        if isinstance(path, str | pathlib.Path):
+            file.close()
+        else:
+            file.seek(position)
+    return {name: value for name, value in data.items() if not isinstance(value, dict | list)}
+
+
+def file_defaults(saved: dict[str, Any]) -> dict[str, Any]:
+    """
+    What a saved file left to the defaults of the version that saved it, where they have changed since:
+    the Gaussian critic of a file that names no loss (0.1.0's) trained with ``"dsac-t"``; a quantile critic's
+    file naming ``"dsac-t"`` (the default when it was saved, and no option of that critic) takes today's.
+    """
+    if not saved:
+        return {}
+    critic_type = saved.get("critic_type", "gaussian")
+    if critic_type == "gaussian" and "critic_loss" not in saved:
+        return {"critic_loss": LEGACY_CRITIC_LOSS}
+    if critic_type != "gaussian" and saved.get("critic_loss") == LEGACY_CRITIC_LOSS:
+        return {"critic_loss": DEFAULT_CRITIC_LOSS}
+    return {}
 
 
 class UpdateStatistics:
@@ -144,8 +187,9 @@ class DSAC(OffPolicyAlgorithm):
         DSAC-T) or a positive float (fixed, the older DSAC's ``b = 10``)
     :param tau_b: Smoothing coefficient of the running mean ``sigma_bar`` of each critic's std; None:
         ``tau``, as the DSAC-T reference (``tau_b = kwargs.get("tau_b", tau)``)
-    :param critic_loss: Gaussian critic: ``"dsac-t"`` (the DSAC-T paper's loss) or ``"dsac-t-2025"``
-        (the reference's July-2025 revision, see :func:`~sb3_dsac.common.gaussian.gaussian_critic_loss_2025`)
+    :param critic_loss: Gaussian critic: ``"dsac-t-2025"`` (the reference's July-2025 revision, see
+        :func:`~sb3_dsac.common.gaussian.gaussian_critic_loss_2025`; the default) or ``"dsac-t"`` (the DSAC-T
+        paper's loss, the default before it; a saved model loads with the loss it trained with)
     :param alpha_controller: Optional ``dict(kind=..., **kwargs)`` of a :mod:`sb3_dsac.callbacks`
         controller (kinds: ``linear_decay``, ``exponential_decay``, ``linear_adaptive``,
         ``exponential_adaptive``, ``multiplicative``) that :meth:`learn` attaches to every run, for
@@ -220,7 +264,7 @@ class DSAC(OffPolicyAlgorithm):
         risk: str = "neutral",
         clip_bound: str | float = "adaptive",
         tau_b: float | None = None,
-        critic_loss: str = "dsac-t",
+        critic_loss: str = DEFAULT_CRITIC_LOSS,
         alpha_controller: dict[str, Any] | None = None,
         update_stats_window: int = 10_000,
         matmul_precision: str | None = None,
@@ -492,9 +536,14 @@ class DSAC(OffPolicyAlgorithm):
         force_reset: bool = True,
         **kwargs: Any,
     ) -> SelfDSAC:
-        """SB3's ``load``; a ``target_entropy`` given here is in the ``entropy_units`` the model loads with."""
+        """
+        SB3's ``load``; a ``target_entropy`` given here is in the ``entropy_units`` the model loads with, and
+        a file saved before a default changed loads with the value it was saved with (:func:`file_defaults`).
+        """
         if "target_entropy" in kwargs or "target_entropy" in (custom_objects or {}):
             kwargs["_target_entropy_units"] = None
+        given = {*kwargs, *(custom_objects or {})}
+        kwargs.update({name: value for name, value in file_defaults(saved_settings(path)).items() if name not in given})
         return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
 
     def _create_aliases(self) -> None:
