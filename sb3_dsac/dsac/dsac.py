@@ -135,8 +135,8 @@ class DSAC(OffPolicyAlgorithm):
     entropy controllers of "Distributional Soft Actor-Critic with Adaptive Entropy Regularization"
     drive alpha through :attr:`temperature` and read :attr:`update_stats`.
 
-    Defaults: the DSAC-T reference's networks (3 x 256 GELU), ``tau=0.005``, ``gamma=0.99``,
-    ``batch_size=256``, ``buffer_size=1e6``, target entropy ``-dim(A)``, and SB3 SAC's update schedule
+    Defaults: the DSAC-T reference's networks (3 x 256 GELU) and its July-2025 critic loss, ``tau=0.005``,
+    ``gamma=0.99``, ``batch_size=256``, ``buffer_size=1e6``, target entropy ``-dim(A)``, and SB3 SAC's update schedule
     at one gradient step per env step: ``learning_rate=3e-4``, alpha learned at the same rate, actor,
     alpha and target critics every step (``policy_delay=1``; DSAC-T's delayed update is
     ``policy_delay=2``), so that at equal env steps DSAC compares with SAC and TQC as users run them;
