@@ -46,7 +46,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -385,16 +385,20 @@ PROTOCOLS: dict[str, Protocol] = {
         rows={
             "dsac": Row(
                 "dsac",
-                note='DSAC("MlpPolicy", "Humanoid-v4"): the class defaults, learning_starts 10 000',
+                note='DSAC("MlpPolicy", "Humanoid-v4") with 0.1.0\'s class defaults (the paper\'s critic loss),'
+                " learning_starts 10 000",
                 conf="dsac_class_defaults.yml",
             ),
             "sac": SAC,
             "tqc": TQC,
         },
+        # The line with today's class defaults
+        compare_with=(("humanoid-critic", "dsac-loss-2025"),),
     ),
+    # (run with the July-2025 loss as the default: next to humanoid-critic's dsac-loss-2025, the same but the nets)
     "humanoid-nets": Protocol(
         **HUMANOID,
-        compare_with=HUMANOID_ROWS,
+        compare_with=(("humanoid-critic", "dsac-loss-2025"), *HUMANOID_ROWS),
         rows={
             "dsac-relu-2x256": Row(
                 "dsac",
@@ -415,7 +419,8 @@ PROTOCOLS: dict[str, Protocol] = {
             "dsac-loss-2025": Row(
                 "dsac",
                 {"critic_loss": "dsac-t-2025"},
-                "the class defaults but the July-2025 critic loss (Huber terms, clamped weight)",
+                "the class defaults but the July-2025 critic loss (Huber terms, clamped weight): the class defaults"
+                " since 0.2.0",
                 conf="dsac_class_defaults.yml",
             ),
             "dsac-t-schedule": Row(
@@ -427,6 +432,29 @@ PROTOCOLS: dict[str, Protocol] = {
         },
     ),
 }
+
+#: DSAC's default critic loss until 0.2.0, the DSAC-T paper's (``sb3_dsac.common.gaussian.LEGACY_CRITIC_LOSS``; this
+#: module imports no torch)
+LEGACY_LOSS: dict[str, Any] = {"critic_loss": "dsac-t"}
+#: The protocols whose runs trained with the July-2025 loss as the default: the others' runs trained before it
+AFTER_THE_2025_DEFAULT: tuple[str, ...] = ("humanoid-nets",)
+
+
+def with_legacy_loss(protocol: Protocol) -> Protocol:
+    """
+    ``protocol`` with :data:`LEGACY_LOSS` pinned on each DSAC row whose Gaussian critic leaves its loss to the default:
+    those rows' archived runs trained before the default changed, and a rerun trains as they did.
+    """
+    rows = {
+        name: replace(row, params={**row.params, **LEGACY_LOSS})
+        if row.algo == "dsac" and "critic_loss" not in row.params and row.params.get("critic_type", "gaussian") == "gaussian"
+        else row
+        for name, row in protocol.rows.items()
+    }
+    return replace(protocol, rows=rows)
+
+
+PROTOCOLS = {name: spec if name in AFTER_THE_2025_DEFAULT else with_legacy_loss(spec) for name, spec in PROTOCOLS.items()}
 
 
 def run_folder(folder: Path, protocol: str, row: str, seed: int) -> Path:
@@ -1524,13 +1552,15 @@ PAGES: dict[str, Page] = {
             " variance-adaptive controller, next to the DSAC-T baseline (the same preset without the controller:"
             " automatic alpha), on the paper's four seeds, at 500 000 (Humanoid) and 1 000 000 (Swimmer) env steps"
             " where the paper trains 1.5e6. `humanoid` runs the package's headline line,"
-            ' `DSAC("MlpPolicy", "Humanoid-v4")` with the class defaults (and rl-zoo3\'s 10 000-step warm-up), next to'
-            " SB3 SAC and sb3-contrib TQC with rl-zoo3's Humanoid presets, at one update per env step."
+            ' `DSAC("MlpPolicy", "Humanoid-v4")` with 0.1.0\'s class defaults (and rl-zoo3\'s 10 000-step warm-up),'
+            " next to SB3 SAC and sb3-contrib TQC with rl-zoo3's Humanoid presets, at one update per env step."
             " `tuning-pendulum` replays the best trial of an Optuna study (`python benchmarks/learning.py tune`) against"
             " the preset on seeds the study never used. Run after those: `paper-humanoid-linear` and"
-            " `paper-swimmer-linear` (the paper's linear variance-adaptive rule on the same preset) and `humanoid-nets`"
-            " (the class defaults with SAC's 2 x 256 ReLU nets), and `humanoid-critic` after `humanoid`'s dsac seeds"
-            " diverged (the class defaults with the July-2025 critic loss, or with DSAC-T's update schedule). The"
+            " `paper-swimmer-linear` (the paper's linear variance-adaptive rule on the same preset), `humanoid-critic`"
+            " after `humanoid`'s dsac seeds diverged (those defaults with the July-2025 critic loss, the class defaults"
+            " since 0.2.0, or with DSAC-T's update schedule), and `humanoid-nets` (today's class defaults with SAC's"
+            " 2 x 256 ReLU nets). The headline line's claims read today's defaults, `humanoid-critic`'s"
+            " `dsac-loss-2025`; the rows that ran before 0.2.0 pin the paper's loss they trained with. The"
             " anchors are the paper's Figures 2-3 and rl-zoo3's published scores, at other"
             " budgets: for scale, not for the verdicts."
         ),
@@ -1561,17 +1591,26 @@ PAGES: dict[str, Page] = {
             ),
             Claim(
                 'DSAC("MlpPolicy", "Humanoid-v4") learns at least as well as SAC',
-                "humanoid",
-                "dsac",
+                "humanoid-critic",
+                "dsac-loss-2025",
                 "sac",
                 "rl-zoo3: SAC 6 232 at 2e6 steps",
+                "humanoid",
             ),
             Claim(
                 'DSAC("MlpPolicy", "Humanoid-v4") learns at least as well as TQC',
-                "humanoid",
-                "dsac",
+                "humanoid-critic",
+                "dsac-loss-2025",
                 "tqc",
                 "rl-zoo3: TQC 7 239 at 2e6 steps",
+                "humanoid",
+            ),
+            Claim(
+                'DSAC("MlpPolicy", "Humanoid-v4") with 0.1.0\'s defaults (the paper\'s critic loss) learns at least as'
+                " well as SAC",
+                "humanoid",
+                "dsac",
+                "sac",
             ),
             Claim(
                 "Linear variance-adaptive alpha beats the DSAC-T baseline",
@@ -1593,12 +1632,12 @@ PAGES: dict[str, Page] = {
                 "SAC's 2 x 256 ReLU nets learn Humanoid at least as well as the default 3 x 256 GELU",
                 "humanoid-nets",
                 "dsac-relu-2x256",
-                "dsac",
+                "dsac-loss-2025",
                 "",
-                "humanoid",
+                "humanoid-critic",
             ),
             Claim(
-                "The July-2025 critic loss learns Humanoid at least as well as the default DSAC-T loss",
+                "The July-2025 critic loss (the default since 0.2.0) learns Humanoid at least as well as the paper's",
                 "humanoid-critic",
                 "dsac-loss-2025",
                 "dsac",
@@ -1606,7 +1645,7 @@ PAGES: dict[str, Page] = {
                 "humanoid",
             ),
             Claim(
-                "DSAC-T's update schedule learns Humanoid at least as well as the default (SAC's)",
+                "DSAC-T's update schedule learns Humanoid at least as well as the default (SAC's), with the paper's loss",
                 "humanoid-critic",
                 "dsac-t-schedule",
                 "dsac",
@@ -1676,7 +1715,7 @@ def study_command(folder: Path, worker: int) -> list[str]:
         "-n", str(spec["n_timesteps"]), "--n-evaluations", str(spec["n_evaluations"]),
         "--eval-episodes", str(spec["eval_episodes"]), "--seed", str(spec["seed"] + worker), "--num-threads", "1",
         "--storage", str(study / "study.log"), "--study-name", STUDY_NAME, "-f", str(study / "runs"),
-        "--no-optim-plots",
+        "--no-optim-plots", "-params", f"critic_loss:{LEGACY_LOSS['critic_loss']!r}",  # the loss it trained with
     ]  # fmt: skip
 
 

@@ -11,6 +11,9 @@ import yaml
 from torch import nn
 
 from benchmarks.learning import (
+    AFTER_THE_2025_DEFAULT,
+    ARCHIVE,
+    LEGACY_LOSS,
     PROTOCOLS,
     RANGE_SEEDS,
     ROOT,
@@ -20,6 +23,7 @@ from benchmarks.learning import (
     small_sample_note,
     table_rows,
 )
+from sb3_dsac.common.gaussian import DEFAULT_CRITIC_LOSS, LEGACY_CRITIC_LOSS
 from sb3_dsac.dsac.policies import DEFAULT_NET_ARCH, DSACPolicy
 
 
@@ -260,8 +264,8 @@ def test_the_hopper_rows_that_share_runs_have_the_same_settings():
     presets = yaml.safe_load((ROOT / "hyperparams" / "dsac.yml").read_text())
     relu = PROTOCOLS["ablation-hopper"].rows["relu-2x256"].params
     for env in ("Hopper-v4", "InvertedDoublePendulum-v4"):
-        assert presets[env] == {**mujoco_defaults_then, **relu}
-    assert PROTOCOLS["hopper"].rows["dsac"].params == {}
+        assert {**presets[env], **LEGACY_LOSS} == {**mujoco_defaults_then, **relu}  # both pin the loss default then
+    assert PROTOCOLS["hopper"].rows["dsac"].params == LEGACY_LOSS
     # dsac-t-nets (the runs of the preset then) and loss-2025 (run then) have DSAC's class-default nets
     t_nets = PROTOCOLS["hopper"].rows["dsac-t-nets"].params
     assert eval(t_nets["policy_kwargs"], {"nn": nn}) == dict(
@@ -269,6 +273,46 @@ def test_the_hopper_rows_that_share_runs_have_the_same_settings():
     )
     assert PROTOCOLS["idp"].rows["dsac-t-nets"].params == t_nets
     assert PROTOCOLS["ablation-hopper"].rows["loss-2025"].params["policy_kwargs"] == t_nets["policy_kwargs"]
+
+
+#: The archived rows that trained with the July-2025 loss before it was the default (they name it)
+TRAINED_WITH_THE_2025_LOSS = {
+    ("critic-loss-pendulum", "dsac-loss-2025"),
+    ("critic-loss-idp", "dsac-loss-2025"),
+    ("ablation-hopper", "loss-2025"),
+    ("humanoid-critic", "dsac-loss-2025"),
+}
+
+
+def test_a_rerun_of_an_archived_row_trains_with_the_critic_loss_its_runs_trained_with():
+    # The runs archived before the July-2025 loss became the default trained with the paper's: a rerun of their
+    # row that left the loss to today's default would train something else under the same name
+    assert LEGACY_LOSS == {"critic_loss": LEGACY_CRITIC_LOSS} and DEFAULT_CRITIC_LOSS != LEGACY_CRITIC_LOSS
+    presets = yaml.safe_load((ROOT / "hyperparams" / "dsac.yml").read_text())
+    checked = set()
+    for record in ARCHIVE.glob("*/*/*/seed*.json"):
+        protocol, env, row = record.relative_to(ARCHIVE).parts[:3]
+        line = PROTOCOLS[protocol].rows[row]
+        if line.algo != "dsac" or line.params.get("critic_type", "gaussian") != "gaussian":
+            continue
+        preset = yaml.safe_load((ROOT / "benchmarks" / "hyperparams" / line.conf).read_text()) if line.conf else presets
+        settings = {**preset[env], **line.params}
+        trained = (
+            DEFAULT_CRITIC_LOSS
+            if protocol in AFTER_THE_2025_DEFAULT or (protocol, row) in TRAINED_WITH_THE_2025_LOSS
+            else LEGACY_CRITIC_LOSS
+        )
+        assert settings.get("critic_loss", DEFAULT_CRITIC_LOSS) == trained, (protocol, row)
+        checked.add((protocol, row))
+    # every kind of row is among them: the class defaults' (humanoid), the presets' (hopper, the paper's), the 2025's
+    assert {
+        ("humanoid", "dsac"),
+        ("hopper", "dsac"),
+        ("paper-humanoid", "dsac-t"),
+        ("humanoid-critic", "dsac-loss-2025"),
+    } <= checked
+    # and the row run after the change takes today's default
+    assert "critic_loss" not in PROTOCOLS["humanoid-nets"].rows["dsac-relu-2x256"].params
 
 
 def test_the_pooled_table_scores_each_row_over_the_seeds_of_both_protocols(tmp_path, monkeypatch):
