@@ -385,8 +385,7 @@ PROTOCOLS: dict[str, Protocol] = {
         rows={
             "dsac": Row(
                 "dsac",
-                note='DSAC("MlpPolicy", "Humanoid-v4") with 0.1.0\'s class defaults (the paper\'s critic loss),'
-                " learning_starts 10 000",
+                note='DSAC("MlpPolicy", "Humanoid-v4"): the class defaults then, learning_starts 10 000',
                 conf="dsac_class_defaults.yml",
             ),
             "sac": SAC,
@@ -419,8 +418,7 @@ PROTOCOLS: dict[str, Protocol] = {
             "dsac-loss-2025": Row(
                 "dsac",
                 {"critic_loss": "dsac-t-2025"},
-                "the class defaults but the July-2025 critic loss (Huber terms, clamped weight): the class defaults"
-                " since 0.2.0",
+                "the class defaults but the July-2025 critic loss (Huber terms, clamped weight): today's class defaults",
                 conf="dsac_class_defaults.yml",
             ),
             "dsac-t-schedule": Row(
@@ -433,8 +431,8 @@ PROTOCOLS: dict[str, Protocol] = {
     ),
 }
 
-#: DSAC's default critic loss until 0.2.0, the DSAC-T paper's (``sb3_dsac.common.gaussian.LEGACY_CRITIC_LOSS``; this
-#: module imports no torch)
+#: DSAC's default critic loss before the July-2025 loss, the DSAC-T paper's
+#: (``sb3_dsac.common.gaussian.LEGACY_CRITIC_LOSS``; this module imports no torch)
 LEGACY_LOSS: dict[str, Any] = {"critic_loss": "dsac-t"}
 #: The protocols whose runs trained with the July-2025 loss as the default: the others' runs trained before it
 AFTER_THE_2025_DEFAULT: tuple[str, ...] = ("humanoid-nets",)
@@ -442,11 +440,11 @@ AFTER_THE_2025_DEFAULT: tuple[str, ...] = ("humanoid-nets",)
 
 def with_legacy_loss(protocol: Protocol) -> Protocol:
     """
-    ``protocol`` with :data:`LEGACY_LOSS` pinned on each DSAC row whose Gaussian critic leaves its loss to the default:
-    those rows' archived runs trained before the default changed, and a rerun trains as they did.
+    ``protocol`` with :data:`LEGACY_LOSS` pinned on each DSAC row whose Gaussian critic leaves its loss to the default,
+    and its note saying so: those rows' archived runs trained before the default changed, and a rerun trains as they did.
     """
     rows = {
-        name: replace(row, params={**row.params, **LEGACY_LOSS})
+        name: replace(row, params={**row.params, **LEGACY_LOSS}, note=f"{row.note}; the paper's critic loss")
         if row.algo == "dsac" and "critic_loss" not in row.params and row.params.get("critic_type", "gaussian") == "gaussian"
         else row
         for name, row in protocol.rows.items()
@@ -1552,15 +1550,16 @@ PAGES: dict[str, Page] = {
             " variance-adaptive controller, next to the DSAC-T baseline (the same preset without the controller:"
             " automatic alpha), on the paper's four seeds, at 500 000 (Humanoid) and 1 000 000 (Swimmer) env steps"
             " where the paper trains 1.5e6. `humanoid` runs the package's headline line,"
-            ' `DSAC("MlpPolicy", "Humanoid-v4")` with 0.1.0\'s class defaults (and rl-zoo3\'s 10 000-step warm-up),'
-            " next to SB3 SAC and sb3-contrib TQC with rl-zoo3's Humanoid presets, at one update per env step."
+            ' `DSAC("MlpPolicy", "Humanoid-v4")` with the class defaults of its commit (the paper\'s critic loss, the'
+            " default then, and rl-zoo3's 10 000-step warm-up), next to SB3 SAC and sb3-contrib TQC with rl-zoo3's"
+            " Humanoid presets, at one update per env step."
             " `tuning-pendulum` replays the best trial of an Optuna study (`python benchmarks/learning.py tune`) against"
             " the preset on seeds the study never used. Run after those: `paper-humanoid-linear` and"
             " `paper-swimmer-linear` (the paper's linear variance-adaptive rule on the same preset), `humanoid-critic`"
             " after `humanoid`'s dsac seeds diverged (those defaults with the July-2025 critic loss, the class defaults"
-            " since 0.2.0, or with DSAC-T's update schedule), and `humanoid-nets` (today's class defaults with SAC's"
+            " today, or with DSAC-T's update schedule), and `humanoid-nets` (today's class defaults with SAC's"
             " 2 x 256 ReLU nets). The headline line's claims read today's defaults, `humanoid-critic`'s"
-            " `dsac-loss-2025`; the rows that ran before 0.2.0 pin the paper's loss they trained with. The"
+            " `dsac-loss-2025`; the rows that ran before pin the paper's loss they trained with. The"
             " anchors are the paper's Figures 2-3 and rl-zoo3's published scores, at other"
             " budgets: for scale, not for the verdicts."
         ),
@@ -1606,7 +1605,7 @@ PAGES: dict[str, Page] = {
                 "humanoid",
             ),
             Claim(
-                'DSAC("MlpPolicy", "Humanoid-v4") with 0.1.0\'s defaults (the paper\'s critic loss) learns at least as'
+                'DSAC("MlpPolicy", "Humanoid-v4") with the paper\'s critic loss (the default then) learns at least as'
                 " well as SAC",
                 "humanoid",
                 "dsac",
@@ -1637,7 +1636,7 @@ PAGES: dict[str, Page] = {
                 "humanoid-critic",
             ),
             Claim(
-                "The July-2025 critic loss (the default since 0.2.0) learns Humanoid at least as well as the paper's",
+                "The July-2025 critic loss (today's default) learns Humanoid at least as well as the paper's",
                 "humanoid-critic",
                 "dsac-loss-2025",
                 "dsac",

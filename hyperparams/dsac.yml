@@ -18,7 +18,8 @@ Pendulum-v1:
 
 # As rl-zoo3's SAC and TQC "mujoco-defaults", with their networks: on Hopper-v4 (5 seeds) DSAC-T's
 # 3 x 256 GELU learned less at 100k steps (benchmarks/learning.py, protocols ablation-hopper and
-# hopper); measured on Hopper and InvertedDoublePendulum only
+# hopper); measured on Hopper and InvertedDoublePendulum only, with the paper's critic loss (the
+# default then; the July-2025 loss was measured on Hopper-v4 with DSAC-T's nets: ablation-hopper)
 mujoco-defaults: &mujoco-defaults
   n_timesteps: !!float 1e6
   policy: 'MlpPolicy'

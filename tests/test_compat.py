@@ -58,6 +58,10 @@ def test_a_saved_model_keeps_the_critic_loss_it_trained_with(version, kind):
     model.save(again)
     again.seek(0)
     assert DSAC.load(again).critic_loss == model.critic_loss
+    if kind == "gaussian":
+        # A loss given as a custom object wins over the file's, named in it or not (SB3 replaces named keys only)
+        for loss in ("dsac-t", "dsac-t-2025"):
+            assert DSAC.load(DATA / f"dsac-{version}-{kind}.zip", custom_objects={"critic_loss": loss}).critic_loss == loss
 
 
 def test_a_controller_resumes_from_a_version_0_1_0_file(tmp_path):

@@ -542,8 +542,10 @@ class DSAC(OffPolicyAlgorithm):
         """
         if "target_entropy" in kwargs or "target_entropy" in (custom_objects or {}):
             kwargs["_target_entropy_units"] = None
-        given = {*kwargs, *(custom_objects or {})}
-        kwargs.update({name: value for name, value in file_defaults(saved_settings(path)).items() if name not in given})
+        # SB3 applies a custom object only to a key the file has: one that stands in for a file default goes in kwargs
+        objects = custom_objects or {}
+        pinned = file_defaults(saved_settings(path))
+        kwargs.update({name: objects.get(name, value) for name, value in pinned.items() if name not in kwargs})
         return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
 
     def _create_aliases(self) -> None:
