@@ -540,10 +540,10 @@ class DSAC(OffPolicyAlgorithm):
         SB3's ``load``; a ``target_entropy`` given here is in the ``entropy_units`` the model loads with, and
         a file saved before a default changed loads with the value it was saved with (:func:`file_defaults`).
         """
-        if "target_entropy" in kwargs or "target_entropy" in (custom_objects or {}):
+        objects = custom_objects or {}
+        if "target_entropy" in kwargs or "target_entropy" in objects:
             kwargs["_target_entropy_units"] = None
         # SB3 applies a custom object only to a key the file has: one that stands in for a file default goes in kwargs
-        objects = custom_objects or {}
         pinned = file_defaults(saved_settings(path))
         kwargs.update({name: objects.get(name, value) for name, value in pinned.items() if name not in kwargs})
         return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
