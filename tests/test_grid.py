@@ -390,7 +390,7 @@ def test_a_grid_point_takes_ctrl_c_from_before_its_imports_and_stops_at_a_checkp
     assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [100, 200, 300, 400]
 
 
-def test_a_checkpoint_without_copies_of_the_run_files_drops_only_a_best_model_from_after_it(tmp_path):
+def test_a_checkpoint_without_copies_of_the_run_files_drops_only_a_best_model_from_after_it_or_unreadable(tmp_path):
     """Checkpoints written before they kept evaluations.npz and best_model.zip: the run's own files serve."""
     import gymnasium as gym
     from stable_baselines3.common.callbacks import EvalCallback
@@ -410,3 +410,6 @@ def test_a_checkpoint_without_copies_of_the_run_files_drops_only_a_best_model_fr
     assert (tmp_path / "best_model.zip").is_file()  # from the evaluation at 200: before the checkpoint, kept
     restore_run_files(tmp_path / "checkpoint", evaluation, num_timesteps=150)
     assert evaluation.evaluations_timesteps == [100] and not (tmp_path / "best_model.zip").exists()
+    (tmp_path / "best_model.zip").write_bytes(b"PK\x03\x04 cut short")  # killed while it was written
+    restore_run_files(tmp_path / "checkpoint", evaluation, num_timesteps=250)
+    assert not (tmp_path / "best_model.zip").exists()  # no step to read: its evaluation is taken again

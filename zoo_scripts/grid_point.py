@@ -58,6 +58,7 @@ if __name__ == "__main__":  # before the imports below (seconds of torch and SB3
 
 import argparse
 import json
+import math
 import os
 import platform
 import shutil
@@ -255,10 +256,10 @@ def restore_run_files(checkpoint: Path, evaluation: EvalCallback, num_timesteps:
     """
     Put back the run's evaluations up to the checkpoint and its best model as of then (:func:`run_files`). A
     checkpoint without its copies (written before it kept them) leaves the run's files as they are and reads the
-    evaluations from them, except a best model from after the checkpoint, which it removes: its evaluation is
-    taken again.
+    evaluations from them, except a best model from after the checkpoint (or one that cannot be read), which it
+    removes: its evaluation is taken again.
     """
-    from stable_baselines3.common.save_util import load_from_zip_file
+    from sb3_dsac.dsac.dsac import saved_settings
 
     paths = run_files(evaluation)
     if "evaluations.npz" in paths:
@@ -270,7 +271,7 @@ def restore_run_files(checkpoint: Path, evaluation: EvalCallback, num_timesteps:
         best, saved = paths["best_model.zip"], checkpoint / "best_model.zip"
         if saved.is_file():
             shutil.copyfile(saved, best)
-        elif best.is_file() and load_from_zip_file(best, load_data=True)[0]["num_timesteps"] > num_timesteps:
+        elif best.is_file() and saved_settings(best).get("num_timesteps", math.inf) > num_timesteps:
             best.unlink()
 
 
