@@ -1,6 +1,6 @@
 """
-rl-zoo3's commands with DSAC registered, for installs without the start-up hook (an editable
-install or a checkout on ``PYTHONPATH``)::
+rl-zoo3's commands with DSAC registered, where the start-up hook is not installed (a checkout on
+``PYTHONPATH``) or is switched off::
 
     python -m sb3_dsac.train --algo dsac --env Pendulum-v1        # rl_zoo3.train
     python -m sb3_dsac.enjoy --algo dsac --env Pendulum-v1 -f logs  # rl_zoo3.enjoy

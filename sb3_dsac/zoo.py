@@ -3,11 +3,11 @@ rl-zoo3 integration: ``--algo dsac``, its default hyperparameter file, an Optuna
 
 :func:`register_rl_zoo3` is the one place that touches rl-zoo3. It runs
 
-- from the start-up hook the wheel installs (``sb3_dsac_zoo.pth``), the moment ``rl_zoo3`` is
-  imported, so the bare ``python -m rl_zoo3.train --algo dsac`` works; set
-  ``SB3_DSAC_NO_ZOO_REGISTRATION=1`` to switch it off;
+- from the start-up hook that the install puts in site-packages (``sb3_dsac_zoo.pth``; editable installs
+  too), the moment ``rl_zoo3`` is imported, so the bare ``python -m rl_zoo3.train --algo dsac`` works;
+  set ``SB3_DSAC_NO_ZOO_REGISTRATION=1`` to switch it off;
 - from the wrapper ``python -m sb3_dsac.train ...`` (rl-zoo3's documented pattern for sbx), which
-  works where the hook is not installed (editable installs, ``PYTHONPATH`` checkouts).
+  works where the hook is not installed (``PYTHONPATH`` checkouts) or is switched off.
 
 It adds ``"dsac"`` to ``rl_zoo3.utils.ALGOS`` (as :class:`ZooDSAC`), ``HYPERPARAMS_SAMPLER`` and
 ``HYPERPARAMS_CONVERTER``, and makes ``ExperimentManager`` read this package's

@@ -1,4 +1,7 @@
-"""The source distribution builds a wheel, and both install into a fresh venv where rl-zoo3 runs ``--algo dsac``."""
+"""
+The source distribution builds a wheel, and both install into a fresh venv where rl-zoo3 runs ``--algo dsac``;
+so does an editable install of the checkout.
+"""
 
 import os
 import subprocess
@@ -17,17 +20,29 @@ def run(command: list[str], **kwargs) -> str:
     return result.stdout + result.stderr
 
 
-def fresh_venv_with(folder: Path, package: Path) -> Path:
+def fresh_venv_with(folder: Path, package: Path, editable: bool = False) -> Path:
     """
-    A new venv with ``package`` installed in its own site-packages, and then the dependencies
-    (torch, SB3, rl-zoo3, ...) of this interpreter appended through a plain path entry. Such an
-    entry does not run that folder's ``.pth`` files, and it comes after the venv's own folder, so
-    an sb3-dsac installed here (editable or not) stays invisible there.
+    A new venv with ``package`` installed (``pip install -e`` where ``editable``) in its own site-packages,
+    and then the dependencies (torch, SB3, rl-zoo3, ...) of this interpreter appended through a plain path
+    entry. Such an entry does not run that folder's ``.pth`` files, and it comes after the venv's own
+    folder, so an sb3-dsac installed here (editable or not) stays invisible there.
     """
     run([sys.executable, "-m", "venv", "--without-pip", str(folder)])
     python = folder / "bin" / "python"
     # An sdist is built in pip's isolated build env (setuptools from the package index)
-    run([sys.executable, "-m", "pip", "--python", str(python), "install", "--no-deps", str(package)])
+    run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "--python",
+            str(python),
+            "install",
+            "--no-deps",
+            *(["-e"] if editable else []),
+            str(package),
+        ]
+    )
     site = run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"]).strip()
     Path(site, "_dependencies.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     return python
@@ -56,4 +71,15 @@ def test_a_fresh_venv_installs_the_package_and_runs_rl_zoo3_with_it(tmp_path, di
     tiny = ["-f", str(tmp_path / "logs"), "-params", "learning_starts:50", "policy_kwargs:dict(net_arch=[16])"]
     output = run([str(python), *train, *tiny], cwd=tmp_path, env=env)
     assert "site-packages/sb3_dsac/hyperparams/dsac.yml" in output
+    assert (tmp_path / "logs" / "dsac" / "Pendulum-v1_1" / "Pendulum-v1.zip").is_file()
+
+
+def test_an_editable_install_runs_rl_zoo3_with_dsac_from_the_checkout(tmp_path):
+    """``pip install -e .`` puts the start-up hook in site-packages too: the bare command knows dsac."""
+    python = fresh_venv_with(tmp_path / "venv", ROOT, editable=True)
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "SB3_DSAC_NO_ZOO_REGISTRATION")}
+    train = ["-m", "rl_zoo3.train", "--algo", "dsac", "--env", "Pendulum-v1", "-n", "150", "--num-threads", "1"]
+    tiny = ["-f", str(tmp_path / "logs"), "-params", "learning_starts:50", "policy_kwargs:dict(net_arch=[16])"]
+    output = run([str(python), *train, *tiny], cwd=tmp_path, env=env)
+    assert f"Loading hyperparameters from: {ROOT / 'hyperparams' / 'dsac.yml'}" in output
     assert (tmp_path / "logs" / "dsac" / "Pendulum-v1_1" / "Pendulum-v1.zip").is_file()
