@@ -12,6 +12,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
+#: What an install of sb3-dsac puts in site-packages (editable or not)
+OURS = ("sb3_dsac", "_sb3_dsac_zoo_hook", "__editable__.sb3_dsac", "__editable___sb3_dsac")
 
 
 def run(command: list[str], **kwargs) -> str:
@@ -24,8 +26,10 @@ def fresh_venv_with(folder: Path, package: Path, editable: bool = False) -> Path
     """
     A new venv with ``package`` installed (``pip install -e`` where ``editable``) in its own site-packages,
     and then the dependencies (torch, SB3, rl-zoo3, ...) of this interpreter appended through a plain path
-    entry. Such an entry does not run that folder's ``.pth`` files, and it comes after the venv's own
-    folder, so an sb3-dsac installed here (editable or not) stays invisible there.
+    entry: a folder of links to this interpreter's site-packages without sb3-dsac's files. Such an entry
+    does not run that folder's ``.pth`` files, so an sb3-dsac installed here (editable or not) stays
+    invisible there; without the leaving out, a non-editable one here would come before the editable
+    install's finder there (Python's path finder runs before the finders that installs add).
     """
     run([sys.executable, "-m", "venv", "--without-pip", str(folder)])
     python = folder / "bin" / "python"
@@ -44,7 +48,12 @@ def fresh_venv_with(folder: Path, package: Path, editable: bool = False) -> Path
         ]
     )
     site = run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"]).strip()
-    Path(site, "_dependencies.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    dependencies = folder / "dependencies"
+    dependencies.mkdir()
+    for entry in Path(sysconfig.get_paths()["purelib"]).iterdir():
+        if not entry.name.startswith(OURS):
+            (dependencies / entry.name).symlink_to(entry)
+    Path(site, "_dependencies.pth").write_text(f"{dependencies}\n")
     return python
 
 
