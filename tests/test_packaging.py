@@ -57,6 +57,19 @@ def fresh_venv_with(folder: Path, package: Path, editable: bool = False) -> Path
     return python
 
 
+#: The environment of the fresh venv's commands: no path into this checkout, DSAC's registration on
+ENV = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "SB3_DSAC_NO_ZOO_REGISTRATION")}
+
+
+def train_with_rl_zoo3(python: Path, folder: Path) -> str:
+    """The bare rl-zoo3 command in the fresh venv, a tiny run into ``folder / "logs"``; its output."""
+    train = ["-m", "rl_zoo3.train", "--algo", "dsac", "--env", "Pendulum-v1", "-n", "150", "--num-threads", "1"]
+    tiny = ["-f", str(folder / "logs"), "-params", "learning_starts:50", "policy_kwargs:dict(net_arch=[16])"]
+    output = run([str(python), *train, *tiny], cwd=folder, env=ENV)
+    assert (folder / "logs" / "dsac" / "Pendulum-v1_1" / "Pendulum-v1.zip").is_file()
+    return output
+
+
 @pytest.fixture(scope="module")
 def dist(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("dist")
@@ -68,27 +81,18 @@ def dist(tmp_path_factory) -> Path:
 def test_a_fresh_venv_installs_the_package_and_runs_rl_zoo3_with_it(tmp_path, dist, artifact):
     (package,) = dist.glob(artifact)
     python = fresh_venv_with(tmp_path / "venv", package)
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "SB3_DSAC_NO_ZOO_REGISTRATION")}
     where = run(
         [str(python), "-c", "import sb3_dsac, sb3_dsac.zoo; print(sb3_dsac.__file__, sb3_dsac.zoo.default_config_path())"],
         cwd=tmp_path,
-        env=env,
+        env=ENV,
     )
     assert str(tmp_path / "venv") in where and "site-packages/sb3_dsac/hyperparams/dsac.yml" in where
     # The bare rl-zoo3 command: the wheel's start-up hook registers DSAC
-    train = ["-m", "rl_zoo3.train", "--algo", "dsac", "--env", "Pendulum-v1", "-n", "150", "--num-threads", "1"]
-    tiny = ["-f", str(tmp_path / "logs"), "-params", "learning_starts:50", "policy_kwargs:dict(net_arch=[16])"]
-    output = run([str(python), *train, *tiny], cwd=tmp_path, env=env)
-    assert "site-packages/sb3_dsac/hyperparams/dsac.yml" in output
-    assert (tmp_path / "logs" / "dsac" / "Pendulum-v1_1" / "Pendulum-v1.zip").is_file()
+    assert "site-packages/sb3_dsac/hyperparams/dsac.yml" in train_with_rl_zoo3(python, tmp_path)
 
 
 def test_an_editable_install_runs_rl_zoo3_with_dsac_from_the_checkout(tmp_path):
     """``pip install -e .`` puts the start-up hook in site-packages too: the bare command knows dsac."""
     python = fresh_venv_with(tmp_path / "venv", ROOT, editable=True)
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "SB3_DSAC_NO_ZOO_REGISTRATION")}
-    train = ["-m", "rl_zoo3.train", "--algo", "dsac", "--env", "Pendulum-v1", "-n", "150", "--num-threads", "1"]
-    tiny = ["-f", str(tmp_path / "logs"), "-params", "learning_starts:50", "policy_kwargs:dict(net_arch=[16])"]
-    output = run([str(python), *train, *tiny], cwd=tmp_path, env=env)
+    output = train_with_rl_zoo3(python, tmp_path)
     assert f"Loading hyperparameters from: {ROOT / 'hyperparams' / 'dsac.yml'}" in output
-    assert (tmp_path / "logs" / "dsac" / "Pendulum-v1_1" / "Pendulum-v1.zip").is_file()

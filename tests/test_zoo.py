@@ -32,8 +32,8 @@ def run(
         hint = ""
         if "invalid choice: 'dsac'" in result.stderr:
             hint = (
-                "\nrl-zoo3 does not know dsac: the start-up hook sb3_dsac_zoo.pth is not in site-packages (an install"
-                " made before 0.2.0 was editable, or it is off: docs/guide/install.md); pip install -e '.[tests]' again\n"
+                "\nrl-zoo3 does not know dsac: the start-up hook sb3_dsac_zoo.pth is not in site-packages (an editable"
+                " install made before editable installs put it there: docs/guide/install.md); pip install -e '.[tests]'\n"
             )
         raise AssertionError(f"{args} exited {result.returncode}{hint}\n{result.stdout[-3000:]}\n{result.stderr[-3000:]}")
     return result
