@@ -18,6 +18,8 @@ ROOT = Path(__file__).resolve().parent.parent
 GRID = [sys.executable, "-m", "zoo_scripts.grid", "--variants", "dsac-t", "exp-adaptive", "--seeds", "0", "1",
         "--envs", "Pendulum-v1", "-n", "400", "--eval-freq", "100", "--eval-episodes", "1", "--checkpoint-freq", "150",
         "-params", "learning_starts:50", "policy_kwargs:dict(net_arch=[32])"]  # fmt: skip
+#: gSDE, its noise matrices drawn anew at every rollout start (SB3's default sde_sample_freq) and then kept for 16 steps
+GSDE = dict(use_sde=True, train_freq=16)
 POINTS = [("dsac-t", 0), ("dsac-t", 1), ("exp-adaptive", 0), ("exp-adaptive", 1)]
 
 
@@ -244,16 +246,21 @@ def test_a_run_killed_anywhere_in_a_checkpoints_save_keeps_one_complete_checkpoi
     assert sorted(path.name for path in tmp_path.iterdir()) == ["checkpoint"]
 
 
-@pytest.mark.parametrize("algo, n_envs", [("dsac", 1), ("dsac", 2), ("sac", 1)])
-def test_sigusr1_asks_a_running_grid_point_for_a_checkpoint_that_resumes_exactly(tmp_path, algo, n_envs):
+@pytest.mark.parametrize(
+    "algo, n_envs, sde",
+    [("dsac", 1, {}), ("dsac", 2, {}), ("sac", 1, {}), ("dsac", 2, GSDE)],
+    ids=["dsac", "2-envs", "sac", "gsde"],
+)
+def test_sigusr1_asks_a_running_grid_point_for_a_checkpoint_that_resumes_exactly(tmp_path, algo, n_envs, sde):
     """
     ``kill -USR1``: a checkpoint at the next rollout start, far from any periodic one, and training goes on. With
-    several envs (the paper protocols run 6) and for SB3's SAC (the learning benchmark's baseline rows) too.
+    several envs (the paper protocols run 6), for SB3's SAC (the learning benchmark's baseline rows) and with
+    gSDE (whose noise matrices SB3 draws just before the checkpoint) too.
     """
     import signal
 
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    overrides = dict(learning_starts=50, policy_kwargs="dict(net_arch=[32])", n_envs=n_envs)
+    overrides = dict(learning_starts=50, policy_kwargs="dict(net_arch=[32])", n_envs=n_envs, **sde)
     command = [
         sys.executable, "-m", "zoo_scripts.grid_point", "--env", "Pendulum-v1", "--variant", algo, "--algo", algo,
         "--seed", "0", "-f", str(tmp_path), "-n", "1600", "--eval-freq", "400", "--eval-episodes", "1",

@@ -366,9 +366,8 @@ def main() -> None:
     trace = RunTrace(args.trace_freq, json.loads(saved_trace.read_text()) if resuming and saved_trace.is_file() else None)
     saver = ExactCheckpoint(checkpoint, args.checkpoint_freq, trace, evaluation, ASKED, STOPPING)
     saver.last = model.num_timesteps
-    if exact:
-        restore_run_state(checkpoint / RUN_STATE, model, evaluation.eval_env)
-    callbacks = [*manager.callbacks, trace, saver]
+    resume = [restore_run_state(checkpoint / RUN_STATE, model, evaluation.eval_env)] if exact else []
+    callbacks = [*manager.callbacks, trace, *resume, saver]  # the gSDE noise back before a checkpoint is saved
     model.learn(remaining, callback=callbacks, reset_num_timesteps=not resuming, tb_log_name=spec["algo"].upper())
     if saver.stopped:
         print(f"Stopped at {saver.last} steps on SIGINT: a rerun resumes from this checkpoint", flush=True)

@@ -12,11 +12,15 @@ A checkpoint of ``grid_point`` saves, next to ``model.zip`` and ``replay_buffer.
   still to apply) and a MuJoCo env's whole ``MjData`` (positions, velocities, the solver's warm start and the
   derived quantities its next reward reads, such as the bodies' centres of mass);
 - the length of each training env's ``Monitor`` log: the process that stopped after the checkpoint logged
-  episodes that the resumed run plays again, and the resume cuts the log back to the checkpoint's episodes.
+  episodes that the resumed run plays again, and the resume cuts the log back to the checkpoint's episodes;
+- with gSDE, the policy's noise matrices: SB3 draws them at the start of every rollout, just before the
+  checkpoint is taken, so a resumed run's first rollout would draw others (from the generator as it was after
+  that draw) and explore differently.
 
-Saved at the start of a rollout and restored just before ``learn()`` continues, the run takes the same actions,
-gets the same observations and rewards, samples the same batches and evaluates on the same episodes as the run
-that did not stop.
+Saved at the start of a rollout and restored just before ``learn()`` continues (the gSDE noise matrices and
+torch's generator again at the resumed run's first rollout start, by :class:`RestoreGsdeNoise`, once SB3 has
+drawn its own), the run takes the same actions, gets the same observations and rewards, samples the same
+batches and evaluates on the same episodes as the run that did not stop.
 """
 
 import copy
@@ -30,6 +34,8 @@ from typing import Any
 import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.distributions import StateDependentNoiseDistribution
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 
@@ -144,6 +150,52 @@ def trim_monitor_logs(venv: VecEnv, sizes: list[int]) -> None:
             os.truncate(log.name, size)  # the log is opened to append: its next line goes to the new end
 
 
+def _gsde_distributions(model: BaseAlgorithm) -> list[StateDependentNoiseDistribution]:
+    """The gSDE action distributions of ``model``'s policy (its actor's, for SAC and DSAC), in module order."""
+    return [
+        module.action_dist
+        for module in model.policy.modules()
+        if isinstance(getattr(module, "action_dist", None), StateDependentNoiseDistribution)
+    ]
+
+
+def gsde_noise(model: BaseAlgorithm) -> list[dict[str, th.Tensor]]:
+    """The noise matrices that each gSDE distribution of ``model`` explores with now (none without gSDE)."""
+    return [
+        {name: getattr(dist, name).detach().clone() for name in ("exploration_mat", "exploration_matrices")}
+        for dist in _gsde_distributions(model)
+        if hasattr(dist, "exploration_mat")  # drawn by the first reset_noise()
+    ]
+
+
+class RestoreGsdeNoise(BaseCallback):
+    """
+    Puts back, at the first rollout start of a resumed run, the gSDE noise matrices of its checkpoint and torch's
+    generator as it was then: SB3 has just drawn new matrices (before any callback's ``on_rollout_start``), from
+    the generator :func:`restore_run_state` set. Put it before the callback that writes checkpoints, so that a
+    checkpoint asked for at that rollout start saves what the run explores with.
+    """
+
+    def __init__(self, noise: list[dict[str, th.Tensor]], torch_state: th.Tensor):
+        super().__init__()
+        self.noise, self.torch_state = noise, torch_state
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_start(self) -> None:
+        if self.noise:
+            distributions = _gsde_distributions(self.model)
+            if len(distributions) != len(self.noise):
+                raise ValueError(
+                    f"the checkpoint holds noise for {len(self.noise)} gSDE distributions, the model has {len(distributions)}"
+                )
+            for dist, saved in zip(distributions, self.noise, strict=True):
+                dist.exploration_mat, dist.exploration_matrices = saved["exploration_mat"], saved["exploration_matrices"]
+            th.set_rng_state(self.torch_state)
+            self.noise = []
+
+
 def save_run_state(path: Path, model: BaseAlgorithm, eval_env: VecEnv | None) -> None:
     """Write the random generators' state and the envs' of ``model`` and of ``eval_env`` to ``path``."""
     state = dict(
@@ -155,14 +207,17 @@ def save_run_state(path: Path, model: BaseAlgorithm, eval_env: VecEnv | None) ->
         train_env=vec_env_state(model.get_env()),
         eval_env=None if eval_env is None else vec_env_state(eval_env),
         monitor_logs=monitor_log_sizes(model.get_env()),
+        gsde_noise=gsde_noise(model),
     )
     path.write_bytes(pickle.dumps(state))
 
 
-def restore_run_state(path: Path, model: BaseAlgorithm, eval_env: VecEnv | None) -> None:
+def restore_run_state(path: Path, model: BaseAlgorithm, eval_env: VecEnv | None) -> RestoreGsdeNoise:
     """
     Put back what :func:`save_run_state` wrote into ``model`` (loaded from the same checkpoint, which
-    reseeded every generator) and ``eval_env``: call it last before ``learn()``.
+    reseeded every generator) and ``eval_env``: call it last before ``learn()``, and pass ``learn()`` the
+    :class:`RestoreGsdeNoise` it returns, which puts back the rest at the first rollout start (nothing without
+    gSDE, or from a checkpoint written before it kept the noise matrices).
     """
     state = pickle.loads(path.read_bytes())
     if state["num_timesteps"] != model.num_timesteps:
@@ -176,3 +231,4 @@ def restore_run_state(path: Path, model: BaseAlgorithm, eval_env: VecEnv | None)
     th.set_rng_state(state["torch"])
     np.random.set_state(state["numpy"])
     random.setstate(state["random"])
+    return RestoreGsdeNoise(state.get("gsde_noise", []), state["torch"])
