@@ -18,8 +18,10 @@ ROOT = Path(__file__).resolve().parent.parent
 GRID = [sys.executable, "-m", "zoo_scripts.grid", "--variants", "dsac-t", "exp-adaptive", "--seeds", "0", "1",
         "--envs", "Pendulum-v1", "-n", "400", "--eval-freq", "100", "--eval-episodes", "1", "--checkpoint-freq", "150",
         "-params", "learning_starts:50", "policy_kwargs:dict(net_arch=[32])"]  # fmt: skip
-#: gSDE, its noise matrices drawn anew at every rollout start (SB3's default sde_sample_freq) and then kept for 16 steps
+#: gSDE, its noise matrices drawn anew at every rollout start (SB3's default sde_sample_freq), kept for 16 steps of the
+#: VecEnv; and drawn every 4 steps as well, right after that draw and the rollout start where a checkpoint is taken
 GSDE = dict(use_sde=True, train_freq=16)
+GSDE_EVERY_4 = dict(use_sde=True, train_freq=16, sde_sample_freq=4)
 POINTS = [("dsac-t", 0), ("dsac-t", 1), ("exp-adaptive", 0), ("exp-adaptive", 1)]
 
 
@@ -248,8 +250,8 @@ def test_a_run_killed_anywhere_in_a_checkpoints_save_keeps_one_complete_checkpoi
 
 @pytest.mark.parametrize(
     "algo, n_envs, sde",
-    [("dsac", 1, {}), ("dsac", 2, {}), ("sac", 1, {}), ("dsac", 2, GSDE)],
-    ids=["dsac", "2-envs", "sac", "gsde"],
+    [("dsac", 1, {}), ("dsac", 2, {}), ("sac", 1, {}), ("dsac", 2, GSDE), ("dsac", 1, GSDE_EVERY_4)],
+    ids=["dsac", "2-envs", "sac", "gsde", "gsde-every-4"],
 )
 def test_sigusr1_asks_a_running_grid_point_for_a_checkpoint_that_resumes_exactly(tmp_path, algo, n_envs, sde):
     """

@@ -3,9 +3,9 @@ What a run needs besides its model and replay buffer to continue exactly as if i
 
 A checkpoint of ``grid_point`` saves, next to ``model.zip`` and ``replay_buffer.pkl``, ``run_state.pkl``:
 
-- the global random generators (torch, NumPy, ``random``): the actor samples its actions from torch's and
-  SB3's replay buffer samples its batches from NumPy's; and the model's action space's, which draws the
-  actions before ``learning_starts``;
+- the global random generators (torch's, CUDA's where there is a GPU, NumPy's, ``random``'s): the actor samples
+  its actions from torch's (CUDA's on a GPU) and SB3's replay buffer samples its batches from NumPy's; and the
+  model's action space's, which draws the actions before ``learning_starts``;
 - every env of the training and of the evaluation VecEnv, layer by layer from the VecEnv wrappers down to the
   unwrapped env: the plain data of each layer (``TimeLimit``'s elapsed steps, ``Monitor``'s episode counters,
   ``OrderEnforcing``'s reset flag, the env's own state and ``np_random``, a DummyVecEnv's buffers and its seeds
@@ -18,7 +18,7 @@ A checkpoint of ``grid_point`` saves, next to ``model.zip`` and ``replay_buffer.
   that draw) and explore differently.
 
 Saved at the start of a rollout and restored just before ``learn()`` continues (the gSDE noise matrices and
-torch's generator again at the resumed run's first rollout start, by :class:`RestoreGsdeNoise`, once SB3 has
+torch's generators again at the resumed run's first rollout start, by :class:`RestoreGsdeNoise`, once SB3 has
 drawn its own), the run takes the same actions, gets the same observations and rewards, samples the same
 batches and evaluates on the same episodes as the run that did not stop.
 """
@@ -41,6 +41,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 
 #: A checkpoint's file with this module's state, written before ``model.zip`` (which marks a complete checkpoint)
 RUN_STATE = "run_state.pkl"
+
+#: The attributes of SB3's gSDE distribution that hold the noise matrices it explores with
+_GSDE_NOISE = ("exploration_mat", "exploration_matrices")
 
 _SCALARS = (type(None), bool, int, float, str, np.ndarray, np.generic, np.random.Generator, RunningMeanStd)
 
@@ -150,8 +153,20 @@ def trim_monitor_logs(venv: VecEnv, sizes: list[int]) -> None:
             os.truncate(log.name, size)  # the log is opened to append: its next line goes to the new end
 
 
+def torch_generators() -> dict[str, Any]:
+    """torch's generator state, and CUDA's (one per GPU) where there is a GPU (else None)."""
+    return dict(torch=th.get_rng_state(), cuda=th.cuda.get_rng_state_all() if th.cuda.is_available() else None)
+
+
+def set_torch_generators(state: dict[str, Any]) -> None:
+    """Put back what :func:`torch_generators` returned (a state without CUDA's, or saved without a GPU, leaves it)."""
+    th.set_rng_state(state["torch"])
+    if state.get("cuda") is not None and th.cuda.is_available():
+        th.cuda.set_rng_state_all(state["cuda"])
+
+
 def _gsde_distributions(model: BaseAlgorithm) -> list[StateDependentNoiseDistribution]:
-    """The gSDE action distributions of ``model``'s policy (its actor's, for SAC and DSAC), in module order."""
+    """The gSDE action distributions of ``model``'s policy (the actor's, for SAC, TQC and DSAC), in module order."""
     return [
         module.action_dist
         for module in model.policy.modules()
@@ -161,24 +176,23 @@ def _gsde_distributions(model: BaseAlgorithm) -> list[StateDependentNoiseDistrib
 
 def gsde_noise(model: BaseAlgorithm) -> list[dict[str, th.Tensor]]:
     """The noise matrices that each gSDE distribution of ``model`` explores with now (none without gSDE)."""
-    return [
-        {name: getattr(dist, name).detach().clone() for name in ("exploration_mat", "exploration_matrices")}
-        for dist in _gsde_distributions(model)
-        if hasattr(dist, "exploration_mat")  # drawn by the first reset_noise()
-    ]
+    return [{name: getattr(dist, name).detach().cpu() for name in _GSDE_NOISE} for dist in _gsde_distributions(model)]
 
 
 class RestoreGsdeNoise(BaseCallback):
     """
     Puts back, at the first rollout start of a resumed run, the gSDE noise matrices of its checkpoint and torch's
-    generator as it was then: SB3 has just drawn new matrices (before any callback's ``on_rollout_start``), from
-    the generator :func:`restore_run_state` set. Put it before the callback that writes checkpoints, so that a
+    generators as they were then: SB3 has just drawn new matrices (before any callback's ``on_rollout_start``),
+    from the generators :func:`restore_run_state` set. Put it before the callback that writes checkpoints, so that a
     checkpoint asked for at that rollout start saves what the run explores with.
+
+    :param noise: what :func:`gsde_noise` returned at the checkpoint (nothing to put back when empty)
+    :param generators: what :func:`torch_generators` returned at the checkpoint
     """
 
-    def __init__(self, noise: list[dict[str, th.Tensor]], torch_state: th.Tensor):
+    def __init__(self, noise: list[dict[str, th.Tensor]], generators: dict[str, Any]):
         super().__init__()
-        self.noise, self.torch_state = noise, torch_state
+        self.noise, self.generators = noise, generators
 
     def _on_step(self) -> bool:
         return True
@@ -191,8 +205,9 @@ class RestoreGsdeNoise(BaseCallback):
                     f"the checkpoint holds noise for {len(self.noise)} gSDE distributions, the model has {len(distributions)}"
                 )
             for dist, saved in zip(distributions, self.noise, strict=True):
-                dist.exploration_mat, dist.exploration_matrices = saved["exploration_mat"], saved["exploration_matrices"]
-            th.set_rng_state(self.torch_state)
+                for name in _GSDE_NOISE:
+                    setattr(dist, name, saved[name].to(getattr(dist, name).device))
+            set_torch_generators(self.generators)
             self.noise = []
 
 
@@ -200,7 +215,7 @@ def save_run_state(path: Path, model: BaseAlgorithm, eval_env: VecEnv | None) ->
     """Write the random generators' state and the envs' of ``model`` and of ``eval_env`` to ``path``."""
     state = dict(
         num_timesteps=model.num_timesteps,
-        torch=th.get_rng_state(),
+        **torch_generators(),
         numpy=np.random.get_state(),
         random=random.getstate(),
         action_space=model.action_space,  # its generator draws the actions before learning_starts
@@ -228,7 +243,7 @@ def restore_run_state(path: Path, model: BaseAlgorithm, eval_env: VecEnv | None)
     if eval_env is not None and state["eval_env"] is not None:
         set_vec_env_state(eval_env, state["eval_env"])
     model.action_space = state["action_space"]
-    th.set_rng_state(state["torch"])
+    set_torch_generators(state)
     np.random.set_state(state["numpy"])
     random.setstate(state["random"])
-    return RestoreGsdeNoise(state.get("gsde_noise", []), state["torch"])
+    return RestoreGsdeNoise(state.get("gsde_noise", []), state)
