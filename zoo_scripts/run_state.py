@@ -159,10 +159,15 @@ def torch_generators() -> dict[str, Any]:
 
 
 def set_torch_generators(state: dict[str, Any]) -> None:
-    """Put back what :func:`torch_generators` returned (a state without CUDA's, or saved without a GPU, leaves it)."""
+    """
+    Put back what :func:`torch_generators` returned. CUDA's are left as they are where the state has none (saved
+    without a GPU) or this machine has no GPU; GPUs beyond the saved ones keep theirs, saved ones beyond this
+    machine's are dropped.
+    """
     th.set_rng_state(state["torch"])
     if state.get("cuda") is not None and th.cuda.is_available():
-        th.cuda.set_rng_state_all(state["cuda"])
+        for device, generator in enumerate(state["cuda"][: th.cuda.device_count()]):
+            th.cuda.set_rng_state(generator, device)
 
 
 def _gsde_distributions(model: BaseAlgorithm) -> list[StateDependentNoiseDistribution]:
