@@ -251,4 +251,5 @@ def restore_run_state(path: Path, model: BaseAlgorithm, eval_env: VecEnv | None)
     set_torch_generators(state)
     np.random.set_state(state["numpy"])
     random.setstate(state["random"])
-    return RestoreGsdeNoise(state.get("gsde_noise", []), state)
+    generators = {name: state.get(name) for name in ("torch", "cuda")}  # not the envs' states, kept for the whole run
+    return RestoreGsdeNoise(state.get("gsde_noise", []), generators)
