@@ -333,7 +333,8 @@ def test_ctrl_c_stops_a_grid_at_a_checkpoint_that_the_next_start_resumes_exactly
     """
     A SIGINT to the grid alone (``kill -INT``; a terminal's Ctrl-C sends it to the training process too): its worker
     relays it, the running point writes a checkpoint and stops without a final model, no other point starts, and
-    the next start resumes that point and trains it as the run that never stopped.
+    the next start resumes that point and trains it as the run that never stopped. The grid starts with SIGINT
+    ignored, as a non-interactive shell starts a background job (``nohup ... &``), and takes it all the same.
     """
     import re
     import signal
@@ -344,7 +345,10 @@ def test_ctrl_c_stops_a_grid_at_a_checkpoint_that_the_next_start_resumes_exactly
              "--eval-freq", "200", "--eval-episodes", "1", "--checkpoint-freq", str(10**6), "--workers", "1",
              "-params", "learning_starts:50", "policy_kwargs:dict(net_arch=[32])"]  # fmt: skip
     command = [*point, "--seeds", "0", "1", "-f", str(tmp_path / "grid")]
-    process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    background = lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)  # noqa: E731
+    process = subprocess.Popen(
+        command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=background
+    )
     log = tmp_path / "grid" / "Pendulum-v1" / "dsac-t" / "seed0" / "grid_point.log"
     deadline = time.monotonic() + 300
     while not (log.is_file() and "Eval num_timesteps=200" in log.read_text()) and time.monotonic() < deadline:

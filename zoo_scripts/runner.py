@@ -489,6 +489,8 @@ def run_queue(
     Ctrl-C (a SIGINT) stops the workers: each asks its training process for a checkpoint and waits for it to stop
     (grid_point writes it at its next rollout start), then exits with status :data:`INTERRUPTED`. (A terminal's
     Ctrl-C reaches the training processes too; the worker's SIGINT is for a ``kill -INT`` of the worker alone.)
+    The workers take SIGINT even where their process was started with it ignored, as a non-interactive shell starts
+    a background job (``nohup ... &``, a batch script's ``&``).
     """
     study = open_queue(args)
     if args.join:
@@ -500,18 +502,28 @@ def run_queue(
     stop = threading.Event()
     # Waiting workers look for stale runs as often as heartbeats beat (at least every 5 seconds)
     poll = float(min(args.heartbeat_interval, 5))
-    with ThreadPoolExecutor(args.workers) as pool:
-        futures = [pool.submit(work, study, resolve, on_finished, poll, stop) for _ in range(args.workers)]
-        try:
-            results = [future.result() for future in futures]
-        except KeyboardInterrupt:
-            stop.set()
-            print("Interrupted: the running runs write a checkpoint and stop; the next start resumes them", flush=True)
-            while True:
-                try:
-                    wait(futures)
-                    break
-                except KeyboardInterrupt:
-                    print("Still waiting for the runs' checkpoints (kill -9 the training processes to drop them)", flush=True)
-            raise SystemExit(INTERRUPTED) from None
+    # Python leaves a SIG_IGN it inherits as it is; only the main thread takes signals (and sets their handlers)
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler) if main else None
+    try:
+        with ThreadPoolExecutor(args.workers) as pool:
+            futures = [pool.submit(work, study, resolve, on_finished, poll, stop) for _ in range(args.workers)]
+            try:
+                results = [future.result() for future in futures]
+            except KeyboardInterrupt:
+                stop.set()
+                print("Interrupted: the running runs write a checkpoint and stop; the next start resumes them", flush=True)
+                while True:
+                    try:
+                        wait(futures)
+                        break
+                    except KeyboardInterrupt:
+                        print(
+                            "Still waiting for the runs' checkpoints (kill -9 the training processes to drop them)",
+                            flush=True,
+                        )
+                raise SystemExit(INTERRUPTED) from None
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, previous)
     return [key for failed in results for key in failed]
