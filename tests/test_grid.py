@@ -345,10 +345,10 @@ def test_ctrl_c_stops_a_grid_at_a_checkpoint_that_the_next_start_resumes_exactly
              "--eval-freq", "200", "--eval-episodes", "1", "--checkpoint-freq", str(10**6), "--workers", "1",
              "-params", "learning_starts:50", "policy_kwargs:dict(net_arch=[32])"]  # fmt: skip
     command = [*point, "--seeds", "0", "1", "-f", str(tmp_path / "grid")]
-    background = lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)  # noqa: E731
-    process = subprocess.Popen(
-        command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=background
-    )
+    process = subprocess.Popen(  # SIGINT ignored, as a non-interactive shell's & starts it
+        command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )  # fmt: skip
     log = tmp_path / "grid" / "Pendulum-v1" / "dsac-t" / "seed0" / "grid_point.log"
     deadline = time.monotonic() + 300
     while not (log.is_file() and "Eval num_timesteps=200" in log.read_text()) and time.monotonic() < deadline:

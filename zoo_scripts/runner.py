@@ -474,6 +474,23 @@ def train(run: Run, poll: float, on_finished: Callable[[Run], None] | None, stop
     print(f"{run.key}: finished", flush=True)
 
 
+@contextmanager
+def taking_sigint() -> Iterator[None]:
+    """
+    SIGINT raises ``KeyboardInterrupt`` inside the block, also where the process started with it ignored (Python
+    keeps an inherited SIG_IGN, as a non-interactive shell's ``&`` sets it); the handler before is put back after.
+    Only the main thread takes signals: elsewhere the block runs as it is.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def run_queue(
     args: argparse.Namespace,
     runs: list[Run],
@@ -502,28 +519,18 @@ def run_queue(
     stop = threading.Event()
     # Waiting workers look for stale runs as often as heartbeats beat (at least every 5 seconds)
     poll = float(min(args.heartbeat_interval, 5))
-    # Python leaves a SIG_IGN it inherits as it is; only the main thread takes signals (and sets their handlers)
-    main = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGINT, signal.default_int_handler) if main else None
-    try:
-        with ThreadPoolExecutor(args.workers) as pool:
-            futures = [pool.submit(work, study, resolve, on_finished, poll, stop) for _ in range(args.workers)]
-            try:
-                results = [future.result() for future in futures]
-            except KeyboardInterrupt:
-                stop.set()
-                print("Interrupted: the running runs write a checkpoint and stop; the next start resumes them", flush=True)
-                while True:
-                    try:
-                        wait(futures)
-                        break
-                    except KeyboardInterrupt:
-                        print(
-                            "Still waiting for the runs' checkpoints (kill -9 the training processes to drop them)",
-                            flush=True,
-                        )
-                raise SystemExit(INTERRUPTED) from None
-    finally:
-        if main:
-            signal.signal(signal.SIGINT, previous)
+    with taking_sigint(), ThreadPoolExecutor(args.workers) as pool:
+        futures = [pool.submit(work, study, resolve, on_finished, poll, stop) for _ in range(args.workers)]
+        try:
+            results = [future.result() for future in futures]
+        except KeyboardInterrupt:
+            stop.set()
+            print("Interrupted: the running runs write a checkpoint and stop; the next start resumes them", flush=True)
+            while True:
+                try:
+                    wait(futures)
+                    break
+                except KeyboardInterrupt:
+                    print("Still waiting for the runs' checkpoints (kill -9 the training processes to drop them)", flush=True)
+            raise SystemExit(INTERRUPTED) from None
     return [key for failed in results for key in failed]
