@@ -11,10 +11,13 @@
 # example the DSAC-T baseline:
 #   python -m rl_zoo3.train --algo dsac --env Swimmer-v4 -params callback:None
 
+# With the nets it was measured with, DSAC-T's (the class default then): 10 seeds at 10 000 steps, next to SAC
+# and TQC (benchmarks/learning.py, protocol pendulum)
 Pendulum-v1:
   n_timesteps: 20000
   policy: 'MlpPolicy'
   learning_rate: !!float 1e-3
+  policy_kwargs: "dict(net_arch=[256, 256, 256], activation_fn=nn.GELU)"
 
 # As rl-zoo3's SAC and TQC "mujoco-defaults", with their networks: on Hopper-v4 (5 seeds) DSAC-T's
 # 3 x 256 GELU learned less at 100k steps (benchmarks/learning.py, protocols ablation-hopper and

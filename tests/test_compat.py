@@ -39,6 +39,13 @@ def test_a_saved_model_loads_with_its_state(version, kind):
     # The optimiser of alpha holds the loaded tensor
     assert model.ent_coef_optimizer.param_groups[0]["params"][0] is model.log_ent_coef
     assert "ent_coef_frozen" not in model.__dict__
+    # The files name their widths, not their activation: that of their day, DSAC-T's GELU, named when saved again
+    again = io.BytesIO()
+    model.save(again)
+    again.seek(0)
+    for built in (model, DSAC.load(again)):
+        assert built.policy.activation_fn is th.nn.GELU
+    assert model.policy_kwargs["activation_fn"] is th.nn.GELU
 
 
 @pytest.mark.parametrize("kind", ["gaussian", "quantile"])

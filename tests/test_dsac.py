@@ -1,5 +1,6 @@
 """DSAC as an SB3 algorithm: the update, its state, saving, vectorised envs, learning."""
 
+import io
 import math
 import re
 from collections.abc import Callable
@@ -19,6 +20,13 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from sb3_dsac import DSAC
 from sb3_dsac.common.entropy import ENTROPY_UNITS, log_prob_shift
+from sb3_dsac.dsac.policies import (
+    DEFAULT_ACTIVATION_FN,
+    DEFAULT_NET_ARCH,
+    DSAC_T_ACTIVATION_FN,
+    DSAC_T_NET_ARCH,
+    DSACPolicy,
+)
 
 
 def small_dsac(env="Pendulum-v1", **kwargs) -> DSAC:
@@ -283,6 +291,69 @@ def test_the_same_seed_gives_the_same_weights():
     assert first.keys() == second.keys()
     for key in first:
         assert th.equal(first[key], second[key]), key
+
+
+def nets(model: DSAC) -> tuple[tuple[list[int], set[type]], tuple[list[int], set[type]]]:
+    """The hidden widths and the activation types of the actor and of the critics."""
+
+    def hidden(layers: th.nn.Module) -> tuple[list[int], set[type]]:
+        widths = [layer.out_features for layer in layers if hasattr(layer, "out_features")]
+        activations = {type(layer) for layer in layers if not hasattr(layer, "out_features")}
+        return widths, activations
+
+    return hidden(model.actor.latent_pi), hidden(model.critic.q_net.layers[:-1])
+
+
+def test_the_default_nets_are_sacs_and_a_saved_model_names_them(tmp_path):
+    model = DSAC("MlpPolicy", "Pendulum-v1")
+    sac = ([256, 256], {th.nn.ReLU})
+    assert nets(model) == (sac, sac)
+    model.save(tmp_path / "model.zip")
+    data, _, _ = load_from_zip_file(tmp_path / "model.zip")
+    assert data["policy_kwargs"]["net_arch"] == [256, 256] and data["policy_kwargs"]["activation_fn"] is th.nn.ReLU
+    assert nets(DSAC.load(tmp_path / "model.zip")) == (sac, sac)
+    # What policy_kwargs leave out is SAC's, what they give is kept (None: the default)
+    assert nets(DSAC("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[64]))) == (([64], {th.nn.ReLU}),) * 2
+    tanh = DSAC("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(activation_fn=th.nn.Tanh, net_arch=None))
+    assert nets(tanh) == (([256, 256], {th.nn.Tanh}),) * 2
+    split = DSAC("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=dict(pi=[32], qf=[48, 48])))
+    assert nets(split) == (([32], {th.nn.ReLU}), ([48, 48], {th.nn.ReLU}))
+
+
+@pytest.mark.parametrize("left_out", [("net_arch", "activation_fn"), ("activation_fn",)])
+def test_a_file_that_leaves_its_nets_out_loads_with_those_it_was_built_with(tmp_path, left_out):
+    # Files saved while DSAC-T's nets were the default left out what they did not set (tests/data's name their
+    # widths only: test_compat); such a file, written the way that version wrote it
+    dsac_t = dict(net_arch=list(DSAC_T_NET_ARCH), activation_fn=DSAC_T_ACTIVATION_FN)
+    model = DSAC("MlpPolicy", "Pendulum-v1", policy_kwargs=dsac_t, seed=0)
+    for name in left_out:
+        del model.policy_kwargs[name]
+    model.save(tmp_path / "model.zip")
+    loaded = DSAC.load(tmp_path / "model.zip")
+    assert nets(loaded) == ((list(DSAC_T_NET_ARCH), {DSAC_T_ACTIVATION_FN}),) * 2
+    obs = np.array([[0.3, -0.2, 0.5]], dtype=np.float32)
+    assert np.array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    # Saved again, the file names them; a file object loads as a path does
+    again = io.BytesIO()
+    loaded.save(again)
+    again.seek(0)
+    assert load_from_zip_file(again)[0]["policy_kwargs"]["activation_fn"] is DSAC_T_ACTIVATION_FN
+    again.seek(0)
+    assert nets(DSAC.load(again)) == nets(loaded)
+
+
+def test_a_policy_class_of_ones_own_keeps_its_own_default_nets():
+    class Wide(DSACPolicy):
+        def __init__(self, *args, net_arch=(512,), activation_fn=th.nn.ELU, **kwargs):
+            super().__init__(*args, net_arch=list(net_arch), activation_fn=activation_fn, **kwargs)
+
+    class Plain(DSACPolicy):
+        pass
+
+    assert nets(DSAC(Wide, "Pendulum-v1")) == (([512], {th.nn.ELU}),) * 2
+    # DSACPolicy's own defaults are the same SAC nets
+    assert nets(DSAC(Plain, "Pendulum-v1")) == ((list(DEFAULT_NET_ARCH), {DEFAULT_ACTIVATION_FN}),) * 2
+    assert (list(DEFAULT_NET_ARCH), DEFAULT_ACTIVATION_FN) == ([256, 256], th.nn.ReLU)
 
 
 def test_humanoid_runs():

@@ -5,6 +5,7 @@ import inspect
 import io
 import json
 import pathlib
+import warnings
 import zipfile
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping
@@ -19,7 +20,7 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import is_image_space
-from stable_baselines3.common.save_util import open_path
+from stable_baselines3.common.save_util import json_to_data, open_path
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples
 from stable_baselines3.common.utils import get_parameters_by_name, update_learning_rate
 
@@ -33,7 +34,17 @@ from sb3_dsac.common.entropy import ENTROPY_UNITS, EntropyCoefficient, initial_e
 from sb3_dsac.common.gaussian import DEFAULT_CRITIC_LOSS, LEGACY_CRITIC_LOSS
 from sb3_dsac.common.optim import optimizer_step, zero_grad
 from sb3_dsac.common.risk import RiskMeasure
-from sb3_dsac.dsac.policies import CnnPolicy, DSACActor, DSACPolicy, MlpPolicy, MultiInputPolicy
+from sb3_dsac.dsac.policies import (
+    DEFAULT_ACTIVATION_FN,
+    DEFAULT_NET_ARCH,
+    DSAC_T_ACTIVATION_FN,
+    DSAC_T_NET_ARCH,
+    CnnPolicy,
+    DSACActor,
+    DSACPolicy,
+    MlpPolicy,
+    MultiInputPolicy,
+)
 
 SelfDSAC = TypeVar("SelfDSAC", bound="DSAC")
 
@@ -45,6 +56,12 @@ UPDATE_ORDERS = ("sb3", "reference")
 TARGET_ENTROPIES = ("auto", "reference")
 #: The action spaces DSAC acts in (SB3's ``supported_action_spaces``)
 SUPPORTED_ACTION_SPACES = (spaces.Box,)
+#: DSAC's policy classes by their SB3 names
+POLICY_ALIASES: dict[str, type[DSACPolicy]] = {
+    "MlpPolicy": MlpPolicy,
+    "CnnPolicy": CnnPolicy,
+    "MultiInputPolicy": MultiInputPolicy,
+}
 
 
 @contextlib.contextmanager
@@ -63,8 +80,10 @@ def float32_matmul_precision(precision: str | None) -> Iterator[None]:
 
 def saved_settings(path: str | pathlib.Path | io.BufferedIOBase) -> dict[str, Any]:
     """
-    The plain (JSON) entries of a saved model's ``data``, read without loading the model; ``{}`` where the file
-    cannot be read that way (SB3's ``load`` then says why). A file object is left where it was.
+    The plain (JSON) entries of a saved model's ``data`` and its ``policy_class`` and ``policy_kwargs``, deserialized
+    as SB3's ``load`` does, read without loading the model; ``{}`` where the file cannot be read that way (SB3's
+    ``load`` then says why; an entry that does not deserialize is left out, and ``load`` warns of it). A file object
+    is left where it was.
     """
     try:
         file = open_path(path, "r", suffix="zip")
@@ -81,23 +100,36 @@ def saved_settings(path: str | pathlib.Path | io.BufferedIOBase) -> dict[str, An
             file.close()
         else:
             file.seek(position)
-    return {name: value for name, value in data.items() if not isinstance(value, dict | list)}
+    settings = {name: value for name, value in data.items() if not isinstance(value, dict | list)}
+    policy = {name: data[name] for name in ("policy_class", "policy_kwargs") if name in data}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return {**settings, **json_to_data(json.dumps(policy))}
 
 
 def file_defaults(saved: dict[str, Any]) -> dict[str, Any]:
     """
-    What a saved file left to the defaults of the version that saved it, where they have changed since:
-    the Gaussian critic of a file that names no loss (0.1.0's) trained with ``"dsac-t"``; a quantile critic's
-    file naming ``"dsac-t"`` (the default when it was saved, and no option of that critic) takes today's.
+    What a saved file (:func:`saved_settings`) left to the defaults of the version that saved it, where they have
+    changed since: the Gaussian critic of a file that names no loss (0.1.0's) trained with ``"dsac-t"``; a quantile
+    critic's file naming ``"dsac-t"`` (the default when it was saved, and no option of that critic) takes today's;
+    a policy of :data:`POLICY_ALIASES` whose ``policy_kwargs`` leave out ``net_arch`` or ``activation_fn`` (saved
+    before 0.2.0 took SAC's nets: DSAC names both since) was built with DSAC-T's.
     """
     if not saved:
         return {}
+    pinned: dict[str, Any] = {}
     critic_type = saved.get("critic_type", "gaussian")
     if critic_type == "gaussian" and "critic_loss" not in saved:
-        return {"critic_loss": LEGACY_CRITIC_LOSS}
+        pinned["critic_loss"] = LEGACY_CRITIC_LOSS
     if critic_type != "gaussian" and saved.get("critic_loss") == LEGACY_CRITIC_LOSS:
-        return {"critic_loss": DEFAULT_CRITIC_LOSS}
-    return {}
+        pinned["critic_loss"] = DEFAULT_CRITIC_LOSS
+    policy_kwargs = saved.get("policy_kwargs")
+    if saved.get("policy_class") in POLICY_ALIASES.values() and isinstance(policy_kwargs, dict):
+        nets = {"net_arch": list(DSAC_T_NET_ARCH), "activation_fn": DSAC_T_ACTIVATION_FN}
+        missing = {name: value for name, value in nets.items() if policy_kwargs.get(name) is None}
+        if missing:
+            pinned["policy_kwargs"] = {**policy_kwargs, **missing}
+    return pinned
 
 
 class UpdateStatistics:
@@ -135,7 +167,8 @@ class DSAC(OffPolicyAlgorithm):
     entropy controllers of "Distributional Soft Actor-Critic with Adaptive Entropy Regularization"
     drive alpha through :attr:`temperature` and read :attr:`update_stats`.
 
-    Defaults: the DSAC-T reference's networks (3 x 256 GELU) and its July-2025 critic loss, ``tau=0.005``,
+    Defaults: SB3 SAC's networks (2 x 256 ReLU; DSAC-T's 3 x 256 GELU with ``policy_kwargs=dict(net_arch=[256] * 3,
+    activation_fn=nn.GELU)``), the DSAC-T reference's July-2025 critic loss, ``tau=0.005``,
     ``gamma=0.99``, ``batch_size=256``, ``buffer_size=1e6``, target entropy ``-dim(A)``, and SB3 SAC's update schedule
     at one gradient step per env step: ``learning_rate=3e-4``, alpha learned at the same rate, actor,
     alpha and target critics every step (``policy_delay=1``; DSAC-T's delayed update is
@@ -227,11 +260,7 @@ class DSAC(OffPolicyAlgorithm):
     :param top_quantiles_to_drop_per_net: TQC's spelling of ``top_quantiles_to_drop``
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
-        "MlpPolicy": MlpPolicy,
-        "CnnPolicy": CnnPolicy,
-        "MultiInputPolicy": MultiInputPolicy,
-    }
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = dict(POLICY_ALIASES)
     policy: DSACPolicy
     actor: DSACActor
 
@@ -303,6 +332,13 @@ class DSAC(OffPolicyAlgorithm):
                 f"critic_type={critic_type!r} and policy_kwargs['critic_type']={policy_kwargs['critic_type']!r} disagree"
             )
         policy_kwargs["n_quantiles"] = n_quantiles
+        if isinstance(policy, str) or policy in POLICY_ALIASES.values():
+            # Named, so that a saved model says which nets it has: a file of these classes that leaves one out was
+            # saved while DSAC-T's were the default, and loads with them (file_defaults)
+            if policy_kwargs.get("net_arch") is None:
+                policy_kwargs["net_arch"] = list(DEFAULT_NET_ARCH)
+            if policy_kwargs.get("activation_fn") is None:
+                policy_kwargs["activation_fn"] = DEFAULT_ACTIVATION_FN
         super().__init__(
             policy,
             env,
@@ -543,8 +579,13 @@ class DSAC(OffPolicyAlgorithm):
         objects = custom_objects or {}
         if "target_entropy" in kwargs or "target_entropy" in objects:
             kwargs["_target_entropy_units"] = None
-        # SB3 applies a custom object only to a key the file has: one that stands in for a file default goes in kwargs
         pinned = file_defaults(saved_settings(path))
+        # The file's policy_kwargs with the nets it left out: as a custom object (SB3's load refuses policy_kwargs
+        # in kwargs that differ from the file's); none where policy_kwargs are given
+        policy_kwargs = pinned.pop("policy_kwargs", None)
+        if policy_kwargs is not None and "policy_kwargs" not in objects and "policy_kwargs" not in kwargs:
+            custom_objects = {**objects, "policy_kwargs": policy_kwargs}
+        # SB3 applies a custom object only to a key the file has: one that stands in for a file default goes in kwargs
         kwargs.update({name: objects.get(name, value) for name, value in pinned.items() if name not in kwargs})
         return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
 

@@ -16,8 +16,14 @@ from sb3_dsac.common.checks import is_positive_int
 from sb3_dsac.common.critic_types import check_critic_type
 from sb3_dsac.common.torch_layers import BatchedMLP
 
-#: DSAC-T's networks (DSAC-v2 / GOPS MuJoCo scripts): 3 hidden layers of 256 units, GELU.
-DEFAULT_NET_ARCH = [256, 256, 256]
+#: DSAC's networks, SB3 SAC's and TQC's: 2 hidden layers of 256 units, ReLU, for actor and critics (measured against
+#: DSAC-T's on Humanoid-v4, Hopper-v4 and InvertedDoublePendulum-v4: the DSAC page's "Comments")
+DEFAULT_NET_ARCH = (256, 256)
+DEFAULT_ACTIVATION_FN: type[nn.Module] = nn.ReLU
+#: DSAC-T's networks (DSAC-v2 / GOPS MuJoCo scripts): 3 hidden layers of 256 units, GELU. The defaults until 0.2.0
+#: took SAC's: a saved file that leaves them out was built with them (:func:`~sb3_dsac.dsac.dsac.file_defaults`)
+DSAC_T_NET_ARCH = (256, 256, 256)
+DSAC_T_ACTIVATION_FN: type[nn.Module] = nn.GELU
 #: Optimisers that get ``fused=True`` when no ``optimizer_kwargs`` are given.
 FUSED_OPTIMIZERS = (th.optim.Adam, th.optim.AdamW)
 
@@ -92,7 +98,7 @@ class DistributionalCritic(BaseModel):
         features_extractor: BaseFeaturesExtractor,
         features_dim: int,
         output_dim: int,
-        activation_fn: type[nn.Module] = nn.GELU,
+        activation_fn: type[nn.Module] = DEFAULT_ACTIVATION_FN,
         normalize_images: bool = True,
         n_critics: int = 2,
         share_features_extractor: bool = False,
@@ -131,7 +137,8 @@ class DSACPolicy(SACPolicy):
 
     The actor is SB3 SAC's squashed Gaussian :class:`~stable_baselines3.sac.policies.Actor`;
     the critics are built by :meth:`make_critic` according to ``critic_type``. Defaults follow
-    DSAC-T: 3 x 256 hidden units, GELU, for actor and critics.
+    SB3 SAC: 2 x 256 hidden units, ReLU, for actor and critics (DSAC-T's: ``net_arch=[256] * 3,
+    activation_fn=nn.GELU``).
 
     :param observation_space: Observation space
     :param action_space: Action space
@@ -156,7 +163,7 @@ class DSACPolicy(SACPolicy):
         action_space: spaces.Box,
         lr_schedule: Schedule,
         net_arch: list[int] | dict[str, list[int]] | None = None,
-        activation_fn: type[nn.Module] = nn.GELU,
+        activation_fn: type[nn.Module] = DEFAULT_ACTIVATION_FN,
         critic_type: str = "gaussian",
         n_quantiles: int = 25,
         **kwargs: Any,
