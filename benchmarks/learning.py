@@ -116,8 +116,12 @@ class Protocol:
 
 
 SAC = Row("sac", note="SB3 SAC, rl-zoo3 preset")
-#: DSAC-T's networks (DSAC's class default); the MuJoCo preset had them until ablation-hopper measured SAC's
-DSAC_T_NETS: dict[str, Any] = dict(policy_kwargs="dict(net_arch=[256, 256, 256], activation_fn=nn.GELU)")
+#: DSAC-T's activation, and its networks (DSAC's class default until humanoid-nets decided for SAC's; the MuJoCo preset
+#: had them until ablation-hopper measured SAC's)
+DSAC_T_ACTIVATION = "GELU"
+DSAC_T_NETS: dict[str, Any] = dict(policy_kwargs=f"dict(net_arch=[256, 256, 256], activation_fn=nn.{DSAC_T_ACTIVATION})")
+#: The preset file of the rows that run ``DSAC("MlpPolicy", env)`` with the class defaults of their commit
+CLASS_DEFAULTS = "dsac_class_defaults.yml"
 
 #: DSAC's Pendulum preset as it was before the learning-speed fix, every suspect pinned
 BEFORE: dict[str, Any] = dict(
@@ -227,7 +231,15 @@ def tuned_rows() -> dict[str, Row]:
     study = json.loads(STUDY_FILE.read_text())
     best = study["best_trial"]
     note = f"the study's best trial (#{best['number']}, {best['value']:.1f} in the study) on top of the preset"
-    return {"dsac-tuned": Row("dsac", study["best_hyperparams"], note)}
+    params = dict(study["best_hyperparams"])
+    nets = params.get("policy_kwargs")
+    if isinstance(nets, dict) and "activation_fn" not in nets:
+        # The trials named their widths and built DSAC's default activation, which the study recorded (a study
+        # that recorded none ran while it was DSAC-T's): the replay builds the same
+        activation = study.get("activation_fn", DSAC_T_ACTIVATION)
+        named = ", ".join(f"{name}={value!r}" for name, value in nets.items())
+        params["policy_kwargs"] = f"dict({named}, activation_fn=nn.{activation})"
+    return {"dsac-tuned": Row("dsac", params, note)}
 
 
 PROTOCOLS: dict[str, Protocol] = {
@@ -386,15 +398,16 @@ PROTOCOLS: dict[str, Protocol] = {
             "dsac": Row(
                 "dsac",
                 note='DSAC("MlpPolicy", "Humanoid-v4"): the class defaults then, learning_starts 10 000',
-                conf="dsac_class_defaults.yml",
+                conf=CLASS_DEFAULTS,
             ),
             "sac": SAC,
             "tqc": TQC,
         },
-        # The line with today's class defaults
-        compare_with=(("humanoid-critic", "dsac-loss-2025"),),
+        # The line with today's class defaults, and with the class defaults before the nets were SAC's
+        compare_with=(("humanoid-nets", "dsac-relu-2x256"), ("humanoid-critic", "dsac-loss-2025")),
     ),
-    # (run with the July-2025 loss as the default: next to humanoid-critic's dsac-loss-2025, the same but the nets)
+    # (run with the July-2025 loss as the default: next to humanoid-critic's dsac-loss-2025, the same but the nets).
+    # Its row decided the class default nets: today's class defaults, which it names
     "humanoid-nets": Protocol(
         **HUMANOID,
         compare_with=(("humanoid-critic", "dsac-loss-2025"), *HUMANOID_ROWS),
@@ -402,8 +415,8 @@ PROTOCOLS: dict[str, Protocol] = {
             "dsac-relu-2x256": Row(
                 "dsac",
                 {"policy_kwargs": "dict(net_arch=[256, 256], activation_fn=nn.ReLU)"},
-                "the class defaults but SAC's 2 x 256 ReLU nets (DSAC-T's 3 x 256 GELU are the default)",
-                conf="dsac_class_defaults.yml",
+                "today's class defaults: SAC's 2 x 256 ReLU nets (named: it ran while DSAC-T's 3 x 256 GELU were the default)",
+                conf=CLASS_DEFAULTS,
             )
         },
     ),
@@ -418,14 +431,14 @@ PROTOCOLS: dict[str, Protocol] = {
             "dsac-loss-2025": Row(
                 "dsac",
                 {"critic_loss": "dsac-t-2025"},
-                "the class defaults but the July-2025 critic loss (Huber terms, clamped weight): today's class defaults",
-                conf="dsac_class_defaults.yml",
+                "the class defaults then but the July-2025 critic loss (Huber terms, clamped weight)",
+                conf=CLASS_DEFAULTS,
             ),
             "dsac-t-schedule": Row(
                 "dsac",
                 {"learning_rate": 1e-4, "ent_coef_learning_rate": 3e-4, "policy_delay": 2},
                 "the class defaults but DSAC-T's update schedule (lr 1e-4, alpha's 3e-4, policy delay 2)",
-                conf="dsac_class_defaults.yml",
+                conf=CLASS_DEFAULTS,
             ),
         },
     ),
@@ -453,6 +466,30 @@ def with_legacy_loss(protocol: Protocol) -> Protocol:
 
 
 PROTOCOLS = {name: spec if name in AFTER_THE_2025_DEFAULT else with_legacy_loss(spec) for name, spec in PROTOCOLS.items()}
+
+
+#: The protocols whose runs trained with SAC's nets as the class default: the others' trained before it
+AFTER_THE_SAC_NETS_DEFAULT: tuple[str, ...] = ()
+
+
+def with_dsac_t_nets(protocol: Protocol) -> Protocol:
+    """
+    ``protocol`` with :data:`DSAC_T_NETS` pinned on each row of :data:`CLASS_DEFAULTS` that names no nets, and its note
+    saying so: those rows' runs trained while they were the class default, and a rerun trains as they did (the other
+    DSAC rows' presets name their nets; Pendulum-v1's names those it was measured with).
+    """
+    rows = {
+        name: replace(
+            row, params={**row.params, **DSAC_T_NETS}, note=f"{row.note}; DSAC-T's 3 x 256 GELU nets (then the default)"
+        )
+        if row.conf == CLASS_DEFAULTS and "policy_kwargs" not in row.params
+        else row
+        for name, row in protocol.rows.items()
+    }
+    return replace(protocol, rows=rows)
+
+
+PROTOCOLS = {name: spec if name in AFTER_THE_SAC_NETS_DEFAULT else with_dsac_t_nets(spec) for name, spec in PROTOCOLS.items()}
 
 
 def run_folder(folder: Path, protocol: str, row: str, seed: int) -> Path:
@@ -1550,16 +1587,17 @@ PAGES: dict[str, Page] = {
             " variance-adaptive controller, next to the DSAC-T baseline (the same preset without the controller:"
             " automatic alpha), on the paper's four seeds, at 500 000 (Humanoid) and 1 000 000 (Swimmer) env steps"
             " where the paper trains 1.5e6. `humanoid` runs the package's headline line,"
-            ' `DSAC("MlpPolicy", "Humanoid-v4")` with the class defaults of its commit (the paper\'s critic loss, the'
-            " default then, and rl-zoo3's 10 000-step warm-up), next to SB3 SAC and sb3-contrib TQC with rl-zoo3's"
+            ' `DSAC("MlpPolicy", "Humanoid-v4")` with the class defaults of its commit (the paper\'s critic loss and'
+            " DSAC-T's 3 x 256 GELU nets, the defaults then, and rl-zoo3's 10 000-step warm-up), next to SB3 SAC and"
+            " sb3-contrib TQC with rl-zoo3's"
             " Humanoid presets, at one update per env step."
             " `tuning-pendulum` replays the best trial of an Optuna study (`python benchmarks/learning.py tune`) against"
             " the preset on seeds the study never used. Run after those: `paper-humanoid-linear` and"
             " `paper-swimmer-linear` (the paper's linear variance-adaptive rule on the same preset), `humanoid-critic`"
             " after `humanoid`'s dsac seeds diverged (those defaults with the July-2025 critic loss, the class defaults"
-            " today, or with DSAC-T's update schedule), and `humanoid-nets` (today's class defaults with SAC's"
-            " 2 x 256 ReLU nets). The headline line's claims read today's defaults, `humanoid-critic`'s"
-            " `dsac-loss-2025`; the rows that ran before pin the paper's loss they trained with. The"
+            " since, or with DSAC-T's update schedule), and `humanoid-nets` (those defaults with SAC's 2 x 256 ReLU"
+            " nets, the class defaults today). The headline line's claims read today's defaults, `humanoid-nets`'s"
+            " `dsac-relu-2x256`; the rows that ran before pin the paper's loss and DSAC-T's nets they trained with. The"
             " anchors are the paper's Figures 2-3 and rl-zoo3's published scores, at other"
             " budgets: for scale, not for the verdicts."
         ),
@@ -1590,18 +1628,34 @@ PAGES: dict[str, Page] = {
             ),
             Claim(
                 'DSAC("MlpPolicy", "Humanoid-v4") learns at least as well as SAC',
-                "humanoid-critic",
-                "dsac-loss-2025",
+                "humanoid-nets",
+                "dsac-relu-2x256",
                 "sac",
                 "rl-zoo3: SAC 6 232 at 2e6 steps",
                 "humanoid",
             ),
             Claim(
                 'DSAC("MlpPolicy", "Humanoid-v4") learns at least as well as TQC',
+                "humanoid-nets",
+                "dsac-relu-2x256",
+                "tqc",
+                "rl-zoo3: TQC 7 239 at 2e6 steps",
+                "humanoid",
+            ),
+            Claim(
+                'DSAC("MlpPolicy", "Humanoid-v4") with DSAC-T\'s nets (the default before) learns at least as well as SAC',
+                "humanoid-critic",
+                "dsac-loss-2025",
+                "sac",
+                "",
+                "humanoid",
+            ),
+            Claim(
+                'DSAC("MlpPolicy", "Humanoid-v4") with DSAC-T\'s nets (the default before) learns at least as well as TQC',
                 "humanoid-critic",
                 "dsac-loss-2025",
                 "tqc",
-                "rl-zoo3: TQC 7 239 at 2e6 steps",
+                "",
                 "humanoid",
             ),
             Claim(
@@ -1628,7 +1682,7 @@ PAGES: dict[str, Page] = {
                 "paper-swimmer",
             ),
             Claim(
-                "SAC's 2 x 256 ReLU nets learn Humanoid at least as well as the default 3 x 256 GELU",
+                "SAC's 2 x 256 ReLU nets (today's default) learn Humanoid at least as well as DSAC-T's 3 x 256 GELU",
                 "humanoid-nets",
                 "dsac-relu-2x256",
                 "dsac-loss-2025",
@@ -1636,7 +1690,7 @@ PAGES: dict[str, Page] = {
                 "humanoid-critic",
             ),
             Claim(
-                "The July-2025 critic loss (today's default) learns Humanoid at least as well as the paper's",
+                "The July-2025 critic loss (today's default) learns Humanoid at least as well as the paper's (DSAC-T's nets)",
                 "humanoid-critic",
                 "dsac-loss-2025",
                 "dsac",
@@ -1727,6 +1781,7 @@ def tune(folder: Path, workers: int) -> Path:
     """
     import optuna
 
+    from sb3_dsac.dsac.policies import DEFAULT_ACTIVATION_FN
     from sb3_dsac.zoo import convert_dsac_params
 
     commands = [study_command(folder, worker) for worker in range(workers)]
@@ -1757,6 +1812,8 @@ def tune(folder: Path, workers: int) -> Path:
         trials=[dict(number=t.number, state=t.state.name, value=t.value, params=t.params) for t in study.trials],
         best_trial=dict(number=best.number, value=best.value, params=best.params),
         best_hyperparams=convert_dsac_params(best.params),
+        # The trials' policy_kwargs name only the widths: the activation is DSAC's default
+        activation_fn=DEFAULT_ACTIVATION_FN.__name__,
     )  # fmt: skip
     STUDY_FILE.write_text(json.dumps(record, indent=1) + "\n")
     return STUDY_FILE

@@ -1,6 +1,5 @@
 """The learning benchmark's scoring: rliable's IQM and its bootstrap interval, and the run layout it reads."""
 
-import inspect
 import json
 import shutil
 import zipfile
@@ -17,6 +16,7 @@ from benchmarks.learning import (
     PROTOCOLS,
     RANGE_SEEDS,
     ROOT,
+    STUDY_FILE,
     iqm_with_ci,
     points,
     run_folder,
@@ -24,7 +24,7 @@ from benchmarks.learning import (
     table_rows,
 )
 from sb3_dsac.common.gaussian import DEFAULT_CRITIC_LOSS, LEGACY_CRITIC_LOSS
-from sb3_dsac.dsac.policies import DEFAULT_NET_ARCH, DSACPolicy
+from sb3_dsac.dsac.policies import DEFAULT_ACTIVATION_FN, DEFAULT_NET_ARCH, DSAC_T_ACTIVATION_FN, DSAC_T_NET_ARCH
 
 
 def write_run(folder, protocol, row, seed, results, finished=True):
@@ -266,10 +266,10 @@ def test_the_hopper_rows_that_share_runs_have_the_same_settings():
     for env in ("Hopper-v4", "InvertedDoublePendulum-v4"):
         assert {**presets[env], **LEGACY_LOSS} == {**mujoco_defaults_then, **relu}  # both pin the loss default then
     assert PROTOCOLS["hopper"].rows["dsac"].params == LEGACY_LOSS
-    # dsac-t-nets (the runs of the preset then) and loss-2025 (run then) have DSAC's class-default nets
+    # dsac-t-nets (the runs of the preset then) and loss-2025 (run then) have DSAC-T's nets, DSAC's class default then
     t_nets = PROTOCOLS["hopper"].rows["dsac-t-nets"].params
     assert eval(t_nets["policy_kwargs"], {"nn": nn}) == dict(
-        net_arch=DEFAULT_NET_ARCH, activation_fn=inspect.signature(DSACPolicy).parameters["activation_fn"].default
+        net_arch=list(DSAC_T_NET_ARCH), activation_fn=DSAC_T_ACTIVATION_FN
     )
     assert PROTOCOLS["idp"].rows["dsac-t-nets"].params == t_nets
     assert PROTOCOLS["ablation-hopper"].rows["loss-2025"].params["policy_kwargs"] == t_nets["policy_kwargs"]
@@ -313,6 +313,36 @@ def test_a_rerun_of_an_archived_row_trains_with_the_critic_loss_its_runs_trained
     } <= checked
     # and the row run after the change takes today's default
     assert "critic_loss" not in PROTOCOLS["humanoid-nets"].rows["dsac-relu-2x256"].params
+
+
+def test_a_rerun_of_an_archived_row_builds_the_nets_its_runs_built():
+    # Every archived DSAC run trained before DSAC took SAC's nets; a row that left a net setting to the class default
+    # would build another net today under the same name: each names both, from its preset or its own
+    presets = yaml.safe_load((ROOT / "hyperparams" / "dsac.yml").read_text())
+    checked = set()
+    for record in ARCHIVE.glob("*/*/*/seed*.json"):
+        protocol, env, row = record.relative_to(ARCHIVE).parts[:3]
+        line = PROTOCOLS[protocol].rows[row]
+        if line.algo != "dsac":
+            continue
+        preset = yaml.safe_load((ROOT / "benchmarks" / "hyperparams" / line.conf).read_text()) if line.conf else presets
+        nets = {**preset[env], **line.params}.get("policy_kwargs", {})
+        nets = eval(nets, {"nn": nn}) if isinstance(nets, str) else nets
+        assert {"net_arch", "activation_fn"} <= set(nets), (protocol, row)
+        checked.add((protocol, row))
+    assert {("humanoid", "dsac"), ("pendulum", "dsac"), ("tuning-pendulum", "dsac-tuned"), ("hopper", "dsac")} <= checked
+    # The class defaults' rows and the Pendulum-v1 preset name DSAC-T's nets, the default then; the row that decided
+    # the default names today's; the tuned row the activation its study's trials built (a study recording none: GELU)
+    dsac_t = dict(net_arch=list(DSAC_T_NET_ARCH), activation_fn=DSAC_T_ACTIVATION_FN)
+    for protocol, row in (("humanoid", "dsac"), ("humanoid-critic", "dsac-loss-2025"), ("humanoid-critic", "dsac-t-schedule")):
+        assert eval(PROTOCOLS[protocol].rows[row].params["policy_kwargs"], {"nn": nn}) == dsac_t
+    assert eval(presets["Pendulum-v1"]["policy_kwargs"], {"nn": nn}) == dsac_t
+    today = dict(net_arch=list(DEFAULT_NET_ARCH), activation_fn=DEFAULT_ACTIVATION_FN)
+    assert eval(PROTOCOLS["humanoid-nets"].rows["dsac-relu-2x256"].params["policy_kwargs"], {"nn": nn}) == today
+    study = json.loads(STUDY_FILE.read_text())
+    activation = getattr(nn, study["activation_fn"]) if "activation_fn" in study else DSAC_T_ACTIVATION_FN
+    tuned = eval(PROTOCOLS["tuning-pendulum"].rows["dsac-tuned"].params["policy_kwargs"], {"nn": nn})
+    assert tuned == dict(study["best_hyperparams"]["policy_kwargs"], activation_fn=activation)
 
 
 def test_the_pooled_table_scores_each_row_over_the_seeds_of_both_protocols(tmp_path, monkeypatch):
