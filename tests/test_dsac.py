@@ -333,6 +333,11 @@ def test_a_file_that_leaves_its_nets_out_loads_with_those_it_was_built_with(tmp_
     assert nets(loaded) == ((list(DSAC_T_NET_ARCH), {DSAC_T_ACTIVATION_FN}),) * 2
     obs = np.array([[0.3, -0.2, 0.5]], dtype=np.float32)
     assert np.array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    # Also when given the file's own policy_kwargs; others than the file's are refused, as SB3 refuses them
+    stored = load_from_zip_file(tmp_path / "model.zip")[0]["policy_kwargs"]
+    assert nets(DSAC.load(tmp_path / "model.zip", policy_kwargs=stored)) == nets(loaded)
+    with pytest.raises(ValueError, match="policy kwargs"):
+        DSAC.load(tmp_path / "model.zip", policy_kwargs={**stored, "net_arch": [64]})
     # Saved again, the file names them; a file object loads as a path does
     again = io.BytesIO()
     loaded.save(again)

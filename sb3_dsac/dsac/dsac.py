@@ -579,12 +579,16 @@ class DSAC(OffPolicyAlgorithm):
         objects = custom_objects or {}
         if "target_entropy" in kwargs or "target_entropy" in objects:
             kwargs["_target_entropy_units"] = None
-        pinned = file_defaults(saved_settings(path))
+        saved = saved_settings(path)
+        pinned = file_defaults(saved)
         # The file's policy_kwargs with the nets it left out: as a custom object (SB3's load refuses policy_kwargs
-        # in kwargs that differ from the file's); none where policy_kwargs are given
+        # in kwargs that differ from the file's), and in place of the file's own given in kwargs; none where
+        # policy_kwargs are a custom object
         policy_kwargs = pinned.pop("policy_kwargs", None)
-        if policy_kwargs is not None and "policy_kwargs" not in objects and "policy_kwargs" not in kwargs:
+        if policy_kwargs is not None and "policy_kwargs" not in objects:
             custom_objects = {**objects, "policy_kwargs": policy_kwargs}
+            if kwargs.get("policy_kwargs") == saved["policy_kwargs"]:
+                kwargs["policy_kwargs"] = policy_kwargs
         # SB3 applies a custom object only to a key the file has: one that stands in for a file default goes in kwargs
         kwargs.update({name: objects.get(name, value) for name, value in pinned.items() if name not in kwargs})
         return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
