@@ -451,45 +451,47 @@ LEGACY_LOSS: dict[str, Any] = {"critic_loss": "dsac-t"}
 AFTER_THE_2025_DEFAULT: tuple[str, ...] = ("humanoid-nets",)
 
 
-def with_legacy_loss(protocol: Protocol) -> Protocol:
+def with_pinned(protocol: Protocol, pin: dict[str, Any], note: str, applies: Callable[[Row], bool]) -> Protocol:
     """
-    ``protocol`` with :data:`LEGACY_LOSS` pinned on each DSAC row whose Gaussian critic leaves its loss to the default,
-    and its note saying so: those rows' archived runs trained before the default changed, and a rerun trains as they did.
+    ``protocol`` with ``pin`` on each row that ``applies`` to, and its note saying so (``note``): those rows' archived
+    runs trained before a class default changed, and a rerun trains as they did.
     """
     rows = {
-        name: replace(row, params={**row.params, **LEGACY_LOSS}, note=f"{row.note}; the paper's critic loss")
-        if row.algo == "dsac" and "critic_loss" not in row.params and row.params.get("critic_type", "gaussian") == "gaussian"
-        else row
+        name: replace(row, params={**row.params, **pin}, note=f"{row.note}; {note}") if applies(row) else row
         for name, row in protocol.rows.items()
     }
     return replace(protocol, rows=rows)
 
 
-PROTOCOLS = {name: spec if name in AFTER_THE_2025_DEFAULT else with_legacy_loss(spec) for name, spec in PROTOCOLS.items()}
+def leaves_the_loss_to_the_default(row: Row) -> bool:
+    """A DSAC row whose Gaussian critic leaves its loss to the default."""
+    return row.algo == "dsac" and "critic_loss" not in row.params and row.params.get("critic_type", "gaussian") == "gaussian"
 
 
 #: The protocols whose runs trained with SAC's nets as the class default: the others' trained before it
 AFTER_THE_SAC_NETS_DEFAULT: tuple[str, ...] = ()
 
 
-def with_dsac_t_nets(protocol: Protocol) -> Protocol:
+def leaves_the_nets_to_the_default(row: Row) -> bool:
     """
-    ``protocol`` with :data:`DSAC_T_NETS` pinned on each row of :data:`CLASS_DEFAULTS` that names no nets, and its note
-    saying so: those rows' runs trained while they were the class default, and a rerun trains as they did (the other
-    DSAC rows' presets name their nets; Pendulum-v1's names those it was measured with).
+    A row of :data:`CLASS_DEFAULTS` that names no nets (the other DSAC rows' presets name theirs; Pendulum-v1's those
+    it was measured with).
     """
-    rows = {
-        name: replace(
-            row, params={**row.params, **DSAC_T_NETS}, note=f"{row.note}; DSAC-T's 3 x 256 GELU nets (then the default)"
-        )
-        if row.conf == CLASS_DEFAULTS and "policy_kwargs" not in row.params
-        else row
-        for name, row in protocol.rows.items()
-    }
-    return replace(protocol, rows=rows)
+    return row.conf == CLASS_DEFAULTS and "policy_kwargs" not in row.params
 
 
-PROTOCOLS = {name: spec if name in AFTER_THE_SAC_NETS_DEFAULT else with_dsac_t_nets(spec) for name, spec in PROTOCOLS.items()}
+PROTOCOLS = {
+    name: spec
+    if name in AFTER_THE_2025_DEFAULT
+    else with_pinned(spec, LEGACY_LOSS, "the paper's critic loss", leaves_the_loss_to_the_default)
+    for name, spec in PROTOCOLS.items()
+}
+PROTOCOLS = {
+    name: spec
+    if name in AFTER_THE_SAC_NETS_DEFAULT
+    else with_pinned(spec, DSAC_T_NETS, "DSAC-T's 3 x 256 GELU nets (then the default)", leaves_the_nets_to_the_default)
+    for name, spec in PROTOCOLS.items()
+}
 
 
 def run_folder(folder: Path, protocol: str, row: str, seed: int) -> Path:

@@ -107,6 +107,12 @@ def saved_settings(path: str | pathlib.Path | io.BufferedIOBase) -> dict[str, An
         return {**settings, **json_to_data(json.dumps(policy))}
 
 
+def naming_nets(policy_kwargs: dict[str, Any], net_arch: Iterable[int], activation_fn: type[th.nn.Module]) -> dict[str, Any]:
+    """``policy_kwargs`` with ``net_arch`` and ``activation_fn`` where they leave them out (or give None)."""
+    nets = {"net_arch": list(net_arch), "activation_fn": activation_fn}
+    return {**policy_kwargs, **{name: value for name, value in nets.items() if policy_kwargs.get(name) is None}}
+
+
 def file_defaults(saved: dict[str, Any]) -> dict[str, Any]:
     """
     What a saved file (:func:`saved_settings`) left to the defaults of the version that saved it, where they have
@@ -125,10 +131,9 @@ def file_defaults(saved: dict[str, Any]) -> dict[str, Any]:
         pinned["critic_loss"] = DEFAULT_CRITIC_LOSS
     policy_kwargs = saved.get("policy_kwargs")
     if saved.get("policy_class") in POLICY_ALIASES.values() and isinstance(policy_kwargs, dict):
-        nets = {"net_arch": list(DSAC_T_NET_ARCH), "activation_fn": DSAC_T_ACTIVATION_FN}
-        missing = {name: value for name, value in nets.items() if policy_kwargs.get(name) is None}
-        if missing:
-            pinned["policy_kwargs"] = {**policy_kwargs, **missing}
+        named = naming_nets(policy_kwargs, DSAC_T_NET_ARCH, DSAC_T_ACTIVATION_FN)
+        if named != policy_kwargs:
+            pinned["policy_kwargs"] = named
     return pinned
 
 
@@ -335,10 +340,7 @@ class DSAC(OffPolicyAlgorithm):
         if isinstance(policy, str) or policy in POLICY_ALIASES.values():
             # Named, so that a saved model says which nets it has: a file of these classes that leaves one out was
             # saved while DSAC-T's were the default, and loads with them (file_defaults)
-            if policy_kwargs.get("net_arch") is None:
-                policy_kwargs["net_arch"] = list(DEFAULT_NET_ARCH)
-            if policy_kwargs.get("activation_fn") is None:
-                policy_kwargs["activation_fn"] = DEFAULT_ACTIVATION_FN
+            policy_kwargs = naming_nets(policy_kwargs, DEFAULT_NET_ARCH, DEFAULT_ACTIVATION_FN)
         super().__init__(
             policy,
             env,
