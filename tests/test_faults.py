@@ -48,6 +48,34 @@ def test_non_finite_inputs_are_refused_by_default(what):
     assert np.isfinite(model.replay_buffer.rewards[: model.replay_buffer.size()]).all()
 
 
+class NanAtTheEnd(gym.Wrapper):
+    """Pendulum whose episodes end at step ``length`` on a NaN observation (the VecEnv resets to a finite one)."""
+
+    def __init__(self, length: int = 40):
+        super().__init__(gym.make("Pendulum-v1"))
+        self.length, self.steps = length, 0
+
+    def reset(self, **kwargs):
+        self.steps = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.steps += 1
+        if self.steps == self.length:
+            obs, terminated = np.full_like(obs, np.nan), True
+        return obs, reward, terminated, truncated, info
+
+
+def test_a_non_finite_terminal_observation_is_refused():
+    # The NaN reaches the buffer as next_obs through info["terminal_observation"], not new_obs
+    model = DSAC("MlpPolicy", NanAtTheEnd(), **TINY)
+    with pytest.raises(ValueError, match="non-finite terminal observation at env step 40:"):
+        model.learn(100)
+    assert model.replay_buffer.size() == 39
+    assert np.isfinite(model.replay_buffer.next_observations[: model.replay_buffer.size()]).all()
+
+
 def test_a_non_finite_loss_stops_training_and_names_the_step():
     # With the input check off, a NaN reward reaches the update: the loss is caught
     model = DSAC("MlpPolicy", Corrupt("reward", at=35), check_inputs=False, **TINY)

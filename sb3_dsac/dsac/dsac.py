@@ -224,7 +224,8 @@ class DSAC(OffPolicyAlgorithm):
     :param clip_bound: Clipping boundary b of the sampled target: ``"adaptive"`` (``b_i = 3 sigma_bar_i``,
         DSAC-T) or a positive float (fixed, the older DSAC's ``b = 10``)
     :param tau_b: Smoothing coefficient of the running mean ``sigma_bar`` of each critic's std; None:
-        ``tau``, as the DSAC-T reference (``tau_b = kwargs.get("tau_b", tau)``)
+        ``tau``, as the DSAC-T reference (``tau_b = kwargs.get("tau_b", tau)``); so with ``tau=0``
+        ``sigma_bar`` keeps the first batch's mean std unless ``tau_b`` is given
     :param critic_loss: Gaussian critic: ``"dsac-t-2025"`` (the reference's July-2025 revision, see
         :func:`~sb3_dsac.common.gaussian.gaussian_critic_loss_2025`; the default) or ``"dsac-t"`` (the DSAC-T
         paper's loss, the default before it; a saved model loads with the loss it trained with)
@@ -249,9 +250,9 @@ class DSAC(OffPolicyAlgorithm):
         With ``policy_delay=k`` the actor steps at the updates ``k, 2k, ...`` in SB3's order (counting
         from 1, as ``_n_updates``) and at ``1, k + 1, 2k + 1, ...`` in the reference's, whose update
         counter starts at 0 (``iteration % delay_update == 0``)
-    :param check_inputs: Refuse (``ValueError``) observations and rewards with NaN or inf from the
-        environment. Non-finite losses always stop training with a ``FloatingPointError`` that
-        names the quantity and the gradient step.
+    :param check_inputs: Refuse (``ValueError``) observations (an episode's last one too) and rewards
+        with NaN or inf from the environment. Non-finite losses always stop training with a
+        ``FloatingPointError`` that names the quantity and the gradient step.
     :param use_sde: Whether to use generalized State Dependent Exploration (gSDE)
     :param sde_sample_freq: Sample a new gSDE noise matrix every n steps (-1: once per rollout)
     :param use_sde_at_warmup: Whether to use gSDE instead of uniform sampling during warm up
@@ -831,6 +832,10 @@ class DSAC(OffPolicyAlgorithm):
             _check_finite_input("reward", reward, self.num_timesteps)
             _check_finite_input("observation", new_obs, self.num_timesteps)
             _check_finite_input("observation", self._last_obs, self.num_timesteps)
+            # A finished episode's last observation reaches the buffer through its info (the VecEnv has reset)
+            for done, info in zip(dones, infos, strict=True):
+                if done and info.get("terminal_observation") is not None:
+                    _check_finite_input("terminal observation", info["terminal_observation"], self.num_timesteps)
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
 
     def learn(
