@@ -39,6 +39,8 @@ paper-table-2: &paper-table-2
   batch_size: 256
   gamma: 0.99
   learning_rate: !!float 1e-4
+  # The dual alpha update's (and Humanoid's target_entropy below): they act under -params callback:None,
+  # the DSAC-T baseline; while the controller drives alpha the dual update is off
   ent_coef_learning_rate: !!float 3e-4
   policy_delay: 2
   tau: 0.001

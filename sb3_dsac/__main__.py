@@ -7,6 +7,7 @@ Train DSAC on one environment and print its evaluation return.
 """
 
 import argparse
+import math
 from collections.abc import Callable
 
 import gymnasium as gym
@@ -19,12 +20,12 @@ from sb3_dsac.dsac.dsac import UnsupportedSpaceError
 
 
 def _positive(kind: Callable[[str], float]) -> Callable[[str], float]:
-    """An argparse type: ``kind(text)`` if it is > 0, else an error saying so."""
+    """An argparse type: ``kind(text)`` if it is finite and > 0, else an error saying so."""
 
     def parse(text: str) -> float:
         value = kind(text)
-        if not value > 0:
-            raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+        if not 0 < value < math.inf:  # NaN fails both
+            raise argparse.ArgumentTypeError(f"must be {'finite and ' if kind is float else ''}> 0, got {text}")
         return value
 
     parse.__name__ = kind.__name__  # argparse names the type in "invalid int value"
@@ -49,7 +50,9 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--env", default="Pendulum-v1", help="gymnasium environment id (continuous actions)")
     parser.add_argument("--timesteps", type=_positive(int), default=6000, help="env steps to train")
-    parser.add_argument("--learning-rate", type=_positive(float), default=1e-3)
+    parser.add_argument(
+        "--learning-rate", type=_positive(float), default=1e-3, help="the Pendulum-v1 preset's (DSAC's default: 3e-4)"
+    )
     parser.add_argument("--seed", type=seed, default=0)
     parser.add_argument("--eval-episodes", type=_positive(int), default=10)
     parser.add_argument("--threads", type=_positive(int), default=1, help="torch threads (1 is fastest on small machines)")

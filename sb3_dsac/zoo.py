@@ -80,6 +80,7 @@ def sample_dsac_params(trial: Any, n_actions: int, n_envs: int, additional_args:
         v_high_fraction=trial.suggest_float("v_high_fraction", 0.0, 1.0),
     )
     hyperparams["alpha_controller"] = controller_from_params(params)
+    trial.set_user_attr("v_high", hyperparams["alpha_controller"]["v_high"])  # as rl-zoo3 records gamma
     return hyperparams
 
 

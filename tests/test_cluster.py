@@ -158,6 +158,7 @@ def test_three_workers_on_postgresql_finish_a_killed_workers_run_from_its_checkp
 
 
 def tuning(storage: str, study: str, n_trials: int, log_path: str) -> list[str]:
+    # The policy_kwargs do not reach the trials: the sampled net_arch replaces them (as for --algo sac)
     return [
         sys.executable, "-m", "rl_zoo3.train", "--algo", "dsac", "--env", "Pendulum-v1", "-n", "300", "-f", "logs",
         "-optimize", "--n-trials", str(n_trials), "--n-jobs", "1", "--sampler", "random", "--pruner", "median",

@@ -414,7 +414,10 @@ BAD_ARGUMENTS = [
     (dict(update_order="dsac-t"), r"update_order must be one of \('sb3', 'reference'\)"),
     (dict(alpha_controller=dict(kind="cosine")), "alpha_controller must be None or a dict with kind in"),
     (dict(alpha_controller=dict(kind="linear_adaptive", v_low=1.0, v_high=0.5)), "v_low must be < v_high"),
-    (dict(alpha_controller=dict(kind="linear_decay", gama_decay=0.1)), "unexpected keyword argument 'gama_decay'"),
+    (
+        dict(alpha_controller=dict(kind="linear_decay", gama_decay=0.1)),
+        r"unknown argument\(s\) \['gama_decay'\] of linear_decay, allowed: \('gamma_decay', ",
+    ),
     (
         dict(policy_kwargs=dict(critic_type="quantile")),
         r"critic_type='gaussian' and policy_kwargs\['critic_type'\]='quantile' disagree",

@@ -84,7 +84,8 @@ def test_enjoy_and_record_video_wrappers_work_without_the_start_up_hook(tmp_path
         tmp_path,
         off,
     )
-    enjoy = ["-m", "sb3_dsac.enjoy", "--algo", "dsac", "--env", "Swimmer-v4", "-f", "logs", "-n", "1000", "--no-render"]
+    # --algo left out: the wrappers' default is dsac (rl-zoo3's is ppo, whose logs/ppo do not exist)
+    enjoy = ["-m", "sb3_dsac.enjoy", "--env", "Swimmer-v4", "-f", "logs", "-n", "1000", "--no-render"]
     result = run(enjoy, tmp_path, off)
     assert "Episode Reward" in result.stdout or "Mean reward" in result.stdout, result.stdout[-2000:]
     video = ["-m", "sb3_dsac.record_video", "--algo", "dsac", "--env", "Swimmer-v4", "-f", "logs", "-n", "20", "-o", "video"]
@@ -112,7 +113,7 @@ def test_the_wrapper_works_without_the_start_up_hook_and_plain_rl_zoo3_still_wor
     off = {"SB3_DSAC_NO_ZOO_REGISTRATION": "1"}
     refused = run(["-m", "rl_zoo3.train", "--algo", "dsac", "--env", "Pendulum-v1", "-n", "100"], tmp_path, off, check=False)
     assert refused.returncode != 0 and "invalid choice: 'dsac'" in refused.stderr
-    run(["-m", "sb3_dsac.train", "--algo", "dsac", "--env", "Pendulum-v1", "-n", "150", "-f", "logs", *TINY], tmp_path, off)
+    run(["-m", "sb3_dsac.train", "--env", "Pendulum-v1", "-n", "150", "-f", "logs", *TINY], tmp_path, off)  # --algo dsac
     assert (tmp_path / "logs" / "dsac" / "Pendulum-v1_1" / "Pendulum-v1.zip").is_file()
     # Other algorithms are untouched, with the hook on
     run(["-m", "rl_zoo3.train", "--algo", "sac", "--env", "Pendulum-v1", "-n", "120", "-f", "logs", *TINY], tmp_path)
@@ -131,6 +132,7 @@ def test_the_start_up_hook_registers_dsac_after_a_find_spec_lookup_of_rl_zoo3(tm
 
 
 def optimize(tmp_path: Path, storage: str, study: str, n_trials: int, log_path: str) -> list[str]:
+    # TINY's policy_kwargs do not reach the trials: the sampled net_arch replaces them (as for --algo sac)
     return [
         "-m", "rl_zoo3.train", "--algo", "dsac", "--env", "Pendulum-v1", "-n", "400", "-f", "logs",
         "-optimize", "--n-trials", str(n_trials), "--n-jobs", "1", "--sampler", "random", "--pruner", "median",
@@ -314,6 +316,7 @@ def test_the_samplers_controller_parameters_are_all_in_the_space_that_tpe_models
         return -abs(np.log(band["v_high"] / band["v_low"]) - 2.0)
 
     study.optimize(objective, n_trials=6)
+    assert [trial.user_attrs["v_high"] for trial in study.trials] == [high for _, high in bands]  # in the study's report
     assert {"controller", "beta", "v_low", "v_high_fraction"} <= IntersectionSearchSpace().calculate(study).keys()
     assert all(1e-3 <= low and 1.1 * low <= high <= 20.0 for low, high in bands)
     assert v_high_of(0.1, 0.0) == pytest.approx(0.11) and v_high_of(0.1, 1.0) == pytest.approx(20.0)

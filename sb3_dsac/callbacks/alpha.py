@@ -645,7 +645,8 @@ def make_alpha_controller(spec: dict[str, Any]) -> AlphaController:
     if not isinstance(spec, dict) or spec.get("kind") not in CONTROLLERS:
         raise ValueError(f"alpha_controller must be None or a dict with kind in {tuple(CONTROLLERS)}, got {spec!r}")
     kwargs = {key: value for key, value in spec.items() if key != "kind"}
-    try:
-        return CONTROLLERS[spec["kind"]](**kwargs)
-    except TypeError as error:
-        raise ValueError(f"alpha_controller={spec!r}: {error}") from None
+    cls = CONTROLLERS[spec["kind"]]
+    allowed = (*cls.rule_params, *BASE_PARAMS, "verbose")
+    if unknown := sorted(set(kwargs) - set(allowed)):
+        raise ValueError(f"alpha_controller={spec!r}: unknown argument(s) {unknown} of {spec['kind']}, allowed: {allowed}")
+    return cls(**kwargs)

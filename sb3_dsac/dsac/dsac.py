@@ -193,8 +193,8 @@ class DSAC(OffPolicyAlgorithm):
     :param gradient_steps: Gradient steps after each rollout (-1: as many as env steps collected)
     :param action_noise: Optional action noise for exploration
     :param replay_buffer_class: Replay buffer class (for instance ``HerReplayBuffer``); None takes
-        :class:`~sb3_dsac.common.buffers.DSACReplayBuffer` for ``Box`` observations (SB3's, storing
-        float64 observations as float32), and SB3's choice otherwise
+        :class:`~sb3_dsac.common.buffers.DSACReplayBuffer` for ``Box`` observations with ``n_steps=1``
+        (SB3's, storing float64 observations as float32), and SB3's choice otherwise
     :param replay_buffer_kwargs: Keyword arguments of the replay buffer
     :param optimize_memory_usage: Memory efficient replay buffer variant
     :param n_steps: n-step returns (``NStepReplayBuffer``); its per-transition discounts are honoured
