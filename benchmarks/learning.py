@@ -523,7 +523,8 @@ def point_of(key: str) -> tuple[str, str, int]:
 
 
 def has_final_model(folder: Path, protocol: str, row: str, seed: int) -> bool:
-    return (run_folder(folder, protocol, row, seed) / f"{PROTOCOLS[protocol].env}.zip").is_file()
+    """The run in ``folder`` trained to the end (a truncated final model, of a killed process, does not count)."""
+    return point_run(folder, protocol, row, seed).trained
 
 
 def archive_file(protocol: str, row: str, seed: int) -> Path:
@@ -1014,6 +1015,8 @@ def report(folder: Path, protocol: str, output: Path) -> str:
         "Each cell: IQM of the seeds' deterministic evaluation return [95 % stratified-bootstrap CI] (rliable)."
         " The commit is the one the row's runs ran on (`git worktree add --detach <dir> <commit>` reruns them there).",
     ]
+    if window > 1:  # the training table's cells too, which may have fewer seeds (the pooled table's have more)
+        counts += [len(training_scores(folder, source, row)[0]) for source, row, _ in table_rows(protocol)]
     if note := small_sample_note(counts):
         lines.append(note)
     if window > 1:

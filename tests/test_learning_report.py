@@ -186,6 +186,30 @@ def test_list_says_how_far_a_stopped_run_got_and_where_it_resumes(tmp_path, monk
     ]
 
 
+def test_a_truncated_final_model_is_part_way_and_collect_leaves_it(tmp_path, monkeypatch, capsys):
+    import benchmarks.learning as learning
+
+    monkeypatch.setattr(learning, "ARCHIVE", tmp_path / "archive")
+    folder = tmp_path / "logs"
+    run = write_run(folder, "idp", "sac", 1, np.arange(70.0).reshape(7, 10), finished=False)  # evaluated to 35k
+    (run / "InvertedDoublePendulum-v4.zip").write_bytes(b"PK\x03\x04")  # a process killed while rl-zoo3 wrote it
+    assert not learning.has_final_model(folder, "idp", "sac", 1)
+    assert learning.point_status(folder, "idp", "sac", 1).startswith("part-way: evaluated to 35,000 of 50,000 steps")
+    learning.main(["collect", "--protocols", "idp", "--rows", "sac", "--seeds", "1", "-f", str(folder), "--commit", "abc1234"])
+    assert "0 runs archived" in capsys.readouterr().out and not learning.archive_file("idp", "sac", 1).is_file()
+
+
+def test_the_small_sample_note_counts_the_training_tables_cells(tmp_path, monkeypatch):
+    """idp's evaluation cells have 5 seeds each, its training table 2 for sac (the seeds whose training episodes were kept)."""
+    import benchmarks.learning as learning
+
+    for plot in ("plot_curves", "plot_traces", "plot_critics"):
+        monkeypatch.setattr(learning, plot, lambda *args: False)
+    assert len(learning.training_scores(None, "idp", "sac")[0]) == 2
+    assert learning.small_sample_note([len(learning.final_scores(None, "idp", row)) for row in ("dsac", "sac")]) == ""
+    assert "With 4 seeds or fewer (here 2 in the smallest cell)" in learning.report(None, "idp", tmp_path)
+
+
 def test_the_final_window_averages_each_seeds_last_evaluations(tmp_path, monkeypatch):
     import benchmarks.learning as learning
 

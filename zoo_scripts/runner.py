@@ -125,12 +125,17 @@ class Run:
         return self.folder / f"{self.env_id}.zip"
 
     @property
+    def trained(self) -> bool:
+        """
+        Its final model is there, a whole zip: a process killed while rl-zoo3 wrote it leaves a truncated one, and
+        the run resumes from its checkpoint.
+        """
+        return zipfile.is_zipfile(self.final_model)
+
+    @property
     def finished(self) -> bool:
-        """
-        The run ended (its final model is there, a whole zip: a process killed while rl-zoo3 wrote it leaves a
-        truncated one, and the run resumes from its checkpoint) or its record is archived.
-        """
-        return zipfile.is_zipfile(self.final_model) or (self.archive is not None and self.archive.is_file())
+        """The run ended (:attr:`trained`) or its record is archived."""
+        return self.trained or (self.archive is not None and self.archive.is_file())
 
     def checkpoint_step(self) -> int | None:
         """The env step of the run's last checkpoint (``num_timesteps`` in its ``model.zip``), None without one."""
