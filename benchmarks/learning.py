@@ -1436,15 +1436,21 @@ def plot_critics(folder: Path | None, protocol: str, path: Path) -> bool:
 
 
 def status_lines(folder: Path, protocol: str) -> list[str]:
-    """One line per run of ``protocol`` that is not finished (``list`` says how far each has got)."""
-    spec = PROTOCOLS[protocol]
+    """
+    One line per run of the rows ``protocol``'s tables show (its own and those of other protocols) that is not
+    finished (``list`` says how far each has got).
+    """
+    shown = [(source, row) for source, row, _ in table_rows(protocol)]
+    runs = [(source, row, seed) for source, row in shown for seed in PROTOCOLS[source].seeds]
     left = [
-        f"- {row} seed {seed}" for seed in spec.seeds for row in spec.rows if run_record(folder, protocol, row, seed) is None
+        f"- {row_label(protocol, source, row)} seed {seed}"
+        for source, row, seed in sorted(runs, key=lambda run: run[2])
+        if run_record(folder, source, row, seed) is None
     ]
     if not left:
         return []
-    total = len(spec.seeds) * len(spec.rows)
-    return [f"**In progress**: {total - len(left)} of {total} runs finished. Not finished yet:", "", *left, ""]
+    total = len(runs)
+    return [f"**In progress**: {total - len(left)} of {total} runs of these tables finished. Not finished yet:", "", *left, ""]
 
 
 @dataclass(frozen=True)

@@ -210,6 +210,21 @@ def test_the_small_sample_note_counts_the_training_tables_cells(tmp_path, monkey
     assert "With 4 seeds or fewer (here 2 in the smallest cell)" in learning.report(None, "idp", tmp_path)
 
 
+def test_in_progress_lists_the_unfinished_runs_of_rows_shown_from_other_protocols(monkeypatch):
+    """paper-swimmer-linear's tables show paper-swimmer's rows: a seed missing there is listed too."""
+    import benchmarks.learning as learning
+
+    real = learning.run_record
+    monkeypatch.setattr(
+        learning,
+        "run_record",
+        lambda folder, protocol, row, seed: (
+            None if (protocol, row, seed) == ("paper-swimmer", "dsac-t", 1) else real(folder, protocol, row, seed)
+        ),
+    )
+    assert "- dsac-t (paper-swimmer) seed 1" in learning.status_lines(None, "paper-swimmer-linear")
+
+
 def test_the_final_window_averages_each_seeds_last_evaluations(tmp_path, monkeypatch):
     import benchmarks.learning as learning
 
@@ -225,7 +240,7 @@ def test_the_final_window_averages_each_seeds_last_evaluations(tmp_path, monkeyp
     text = learning.report(folder, "hopper", tmp_path / "out")
     header = next(line for line in text.splitlines() if line.startswith("| row | what it changes |"))
     assert "| mean of 90,000-100,000 |" in header
-    assert "**In progress**: 2 of 20 runs finished" in text  # the 18 others are listed as not finished
+    assert "**In progress**: 2 of 20 runs of these tables finished" in text  # the 18 others are listed as not finished
     assert "last 3 evaluations (90,000 to 100,000 steps)" in text
     # A finished run with a gap at a budget column is an error naming it, not a column of one seed fewer
     gappy = write_run(folder, "hopper", "dsac", 2, np.full((20, 1), 600.0))

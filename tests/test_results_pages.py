@@ -155,7 +155,7 @@ def test_a_page_is_written_from_the_archive_alone_and_reads_the_same_on_a_rerun(
         archive("paper-swimmer", "dsac-t", seed, np.linspace(20, 40 + seed, 40))
     first = learning.page_text("paper", tmp_path / "out")
     assert first == learning.page_text("paper", tmp_path / "out")
-    assert "**In progress**: 4 of 8 runs finished" in first and "- exp-adaptive seed 3" in first
+    assert "**In progress**: 4 of 8 runs of these tables finished" in first and "- exp-adaptive seed 3" in first
     assert "python benchmarks/learning.py report --page paper" in first
     assert (tmp_path / "out" / "learning_paper-swimmer.png").is_file()
 
