@@ -1440,8 +1440,7 @@ def status_lines(folder: Path, protocol: str) -> list[str]:
     One line per run of the rows ``protocol``'s tables show (its own and those of other protocols) that is not
     finished (``list`` says how far each has got).
     """
-    shown = [(source, row) for source, row, _ in table_rows(protocol)]
-    runs = [(source, row, seed) for source, row in shown for seed in PROTOCOLS[source].seeds]
+    runs = [(source, row, seed) for source, row, _ in table_rows(protocol) for seed in PROTOCOLS[source].seeds]
     left = [
         f"- {row_label(protocol, source, row)} seed {seed}"
         for source, row, seed in sorted(runs, key=lambda run: run[2])
