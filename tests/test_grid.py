@@ -426,3 +426,38 @@ def test_a_checkpoint_without_copies_of_the_run_files_drops_only_a_best_model_fr
     (tmp_path / "best_model.zip").write_bytes(b"PK\x03\x04 cut short")  # killed while it was written
     restore_run_files(tmp_path / "checkpoint", evaluation, num_timesteps=250)
     assert not (tmp_path / "best_model.zip").exists()  # no step to read: its evaluation is taken again
+
+
+def test_a_checkpoint_keeps_the_evaluations_so_far_and_a_resume_writes_them_over_a_half_written_file(tmp_path):
+    """
+    A kill while EvalCallback wrote ``evaluations.npz`` left it cut short: the checkpoint's copy comes from the
+    callback's lists, and a resume puts it back on disk, so that a checkpoint asked for before the next evaluation
+    does not keep the broken file (every later resume failed on it). Before the first evaluation the copy is empty,
+    and a later process's file is not read.
+    """
+    import gymnasium as gym
+    from stable_baselines3.common.callbacks import EvalCallback
+
+    from zoo_scripts.grid_point import restore_run_files, save_evaluations
+
+    def callback() -> EvalCallback:
+        return EvalCallback(gym.make("Pendulum-v1"), eval_freq=100, log_path=str(tmp_path))
+
+    checkpoint, run_file = tmp_path / "checkpoint", tmp_path / "evaluations.npz"
+    checkpoint.mkdir()
+    evaluation = callback()
+    evaluation.evaluations_timesteps = [100, 200, 300]
+    evaluation.evaluations_results, evaluation.evaluations_length = [[-3.0], [-1.0], [-2.0]], [[200]] * 3
+    save_evaluations(evaluation, run_file)
+    run_file.write_bytes(run_file.read_bytes()[:100])  # killed while it was written
+    save_evaluations(evaluation, checkpoint / "evaluations.npz")
+    resumed = callback()
+    restore_run_files(checkpoint, resumed, num_timesteps=350)
+    assert resumed.evaluations_timesteps == [100, 200, 300] and resumed.best_mean_reward == -1.0
+    assert np.load(run_file)["timesteps"].tolist() == [100, 200, 300]  # what the next checkpoint would copy
+
+    save_evaluations(callback(), checkpoint / "evaluations.npz")  # a checkpoint before the first evaluation
+    run_file.write_bytes(b"PK\x03\x04 cut short")
+    resumed = callback()
+    restore_run_files(checkpoint, resumed, num_timesteps=50)
+    assert resumed.evaluations_timesteps == [] and resumed.best_mean_reward == -np.inf and not run_file.exists()

@@ -33,13 +33,32 @@ label the learning archive gives the run.
 """
 
 import signal
-import threading
 from types import FrameType
 
+
+class Flag:
+    """
+    A flag that a signal handler may set: a plain attribute, where :class:`threading.Event` takes a lock that a
+    handler run inside the main thread's own ``set()`` or ``clear()`` would wait on for ever.
+    """
+
+    def __init__(self) -> None:
+        self._set = False
+
+    def set(self) -> None:
+        self._set = True
+
+    def clear(self) -> None:
+        self._set = False
+
+    def is_set(self) -> bool:
+        return self._set
+
+
 #: Set by SIGUSR1 (and SIGINT): the next rollout start writes a checkpoint
-ASKED = threading.Event()
+ASKED = Flag()
 #: Set by the first SIGINT: after that checkpoint the run stops, with exit status :data:`INTERRUPTED`
-STOPPING = threading.Event()
+STOPPING = Flag()
 
 
 def interrupted(signum: int, frame: FrameType | None) -> None:
@@ -172,9 +191,10 @@ class ExactCheckpoint(BaseCallback):
     checkpoint is renamed to ``<folder>_old``, ``<folder>_new`` to ``<folder>`` and ``<folder>_old``
     removed. A process killed at any point leaves one complete checkpoint, the previous or the new one,
     never a model of one step next to a replay buffer of another; :func:`finish_interrupted_save`
-    tidies up before a resume. The checkpoint also keeps the run's ``evaluations.npz`` and
-    ``best_model.zip`` as of its step (:func:`run_files`), which a resume puts back: a process that
-    trained on after it may have left them half-written, or holding a later evaluation's model.
+    tidies up before a resume. The checkpoint also keeps the run's evaluations as of its step (written from
+    ``evaluation``'s lists, not read from the run's ``evaluations.npz``, which a kill may have left half-written;
+    empty before the first evaluation) and its ``best_model.zip`` (:func:`run_files`), which a resume puts back:
+    a process that trained on after it may have left them half-written, or holding a later evaluation's model.
 
     ``asked``, when given, asks for a checkpoint out of turn: set (by a signal handler, say), it
     makes the next rollout start save one and is cleared. ``stopping``, when set with it, ends training
@@ -188,8 +208,8 @@ class ExactCheckpoint(BaseCallback):
         save_freq: int,
         trace: RunTrace,
         evaluation: EvalCallback,
-        asked: threading.Event | None = None,
-        stopping: threading.Event | None = None,
+        asked: Flag | None = None,
+        stopping: Flag | None = None,
     ):
         super().__init__()
         self.folder, self.save_freq, self.last, self.trace, self.evaluation = folder, save_freq, 0, trace, evaluation
@@ -219,7 +239,9 @@ class ExactCheckpoint(BaseCallback):
         self.trace.save(new / "trace.json")
         save_run_state(new / RUN_STATE, self.model, self.evaluation.eval_env)
         for name, path in run_files(self.evaluation).items():
-            if path.is_file():
+            if name == "evaluations.npz":
+                save_evaluations(self.evaluation, new / name)
+            elif path.is_file():
                 shutil.copyfile(path, new / name)
         for path in (*new.iterdir(), new):
             fsync(path)
@@ -243,6 +265,18 @@ def run_files(evaluation: EvalCallback) -> dict[str, Path]:
     return paths
 
 
+def save_evaluations(evaluation: EvalCallback, path: Path) -> None:
+    """Write ``evaluation``'s evaluations so far to ``path``, as ``EvalCallback`` writes its ``evaluations.npz``."""
+    successes = dict(successes=evaluation.evaluations_successes) if evaluation.evaluations_successes else {}
+    np.savez(
+        path,
+        timesteps=evaluation.evaluations_timesteps,
+        results=evaluation.evaluations_results,
+        ep_lengths=evaluation.evaluations_length,
+        **successes,
+    )
+
+
 def fsync(path: Path) -> None:
     """Flush a file's, or a folder's entries', writes to disk."""
     descriptor = os.open(path, os.O_RDONLY)
@@ -254,19 +288,25 @@ def fsync(path: Path) -> None:
 
 def restore_run_files(checkpoint: Path, evaluation: EvalCallback, num_timesteps: int) -> None:
     """
-    Put back the run's evaluations up to the checkpoint and its best model as of then (:func:`run_files`). A
-    checkpoint without its copies (written before it kept them) leaves the run's files as they are and reads the
-    evaluations from them, except a best model from after the checkpoint (or one that cannot be read), which it
-    removes: its evaluation is taken again.
+    Put back the run's evaluations up to the checkpoint and its best model as of then (:func:`run_files`), in
+    ``evaluation`` and in the run's files: the next checkpoint keeps them as they are, also if it comes before the
+    next evaluation rewrites ``evaluations.npz``. A checkpoint without its copies (written before it kept them)
+    leaves the run's files as they are and reads the evaluations from them, except a best model from after the
+    checkpoint (or one that cannot be read), which it removes: its evaluation is taken again.
     """
     from sb3_dsac.dsac.dsac import saved_settings
 
     paths = run_files(evaluation)
     if "evaluations.npz" in paths:
-        saved = checkpoint / "evaluations.npz"
-        source = saved if saved.is_file() else paths["evaluations.npz"]
-        if source.is_file():
-            restore_evaluations(evaluation, source, num_timesteps)
+        saved, run = checkpoint / "evaluations.npz", paths["evaluations.npz"]
+        if saved.is_file():
+            restore_evaluations(evaluation, saved, num_timesteps)
+            if evaluation.evaluations_timesteps:
+                shutil.copyfile(saved, run)
+            else:  # the checkpoint came before the first evaluation
+                run.unlink(missing_ok=True)
+        elif run.is_file():
+            restore_evaluations(evaluation, run, num_timesteps)
     if "best_model.zip" in paths:
         best, saved = paths["best_model.zip"], checkpoint / "best_model.zip"
         if saved.is_file():
@@ -386,6 +426,8 @@ def restore_evaluations(evaluation: EvalCallback, path: Path, num_timesteps: int
     evaluation.evaluations_timesteps = saved["timesteps"][keep].tolist()
     evaluation.evaluations_results = saved["results"][keep].tolist()
     evaluation.evaluations_length = saved["ep_lengths"][keep].tolist()
+    if "successes" in saved.files:  # envs that report is_success
+        evaluation.evaluations_successes = saved["successes"][keep].tolist()
     if keep.any():
         means = saved["results"][keep].mean(axis=1)
         evaluation.best_mean_reward, evaluation.last_mean_reward = float(means.max()), float(means[-1])
