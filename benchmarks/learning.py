@@ -1491,8 +1491,8 @@ def verdict(
     cells = ci_cell(a_ci), ci_cell(b_ci)
     beats = f"{probability_of_improvement(a, b):.2f}" if len(a) and len(b) else "-"
     if a_ci is None or b_ci is None or len(a) < len(spec.seeds) or len(b) < len(b_spec.seeds):
-        done = f"{len(a)} of {len(spec.seeds)} and {len(b)} of {len(b_spec.seeds)} seeds"
-        return (*cells, beats, f"in progress ({done} finished)")
+        done = f"a: {len(a)} of {len(spec.seeds)} seeds finished, b: {len(b)} of {len(b_spec.seeds)}"
+        return (*cells, beats, f"in progress ({done})")
     if a_ci[1] > b_ci[2]:
         return (*cells, beats, "reproduced")
     if a_ci[2] < b_ci[1]:

@@ -59,7 +59,7 @@ def test_a_claim_is_reproduced_only_when_the_intervals_separate(archive):
     low, high = [30.0, 32.0, 35.0, 31.0], [140.0, 150.0, 155.0, 148.0]
     for seed in range(4):
         archive("paper-swimmer", "dsac-t", seed, [low[seed]] * 40)
-    assert learning.verdict(None, claim)[3] == "in progress (0 of 4 and 4 of 4 seeds finished)"
+    assert learning.verdict(None, claim)[3] == "in progress (a: 0 of 4 seeds finished, b: 4 of 4)"
     for seed in range(4):
         archive("paper-swimmer", "exp-adaptive", seed, [high[seed]] * 40)
     a, b, beats, verdict = learning.verdict(None, claim)
