@@ -66,7 +66,9 @@ paper-table-2: &paper-table-2
 # docs/results/paper.md): this entry as shipped is the exp-adaptive row, and it did not beat the
 # DSAC-T baseline (`-params callback:None`, the dsac-t row): final-window IQM 324 [292, 392] against
 # 430 [361, 563], inconclusive (intervals overlap), P(a seed beats a baseline seed) 0.06. Its
-# controller held alpha at alpha_min from about 70 000 steps on. The entry stays the paper's.
+# controller held alpha at alpha_min from about 70 000 steps on. The paper's linear variance-adaptive rule on
+# this entry (protocol paper-humanoid-linear, seeds 0-3) scored 280 [258, 298]: every seed below every
+# baseline seed, not reproduced at this budget. The entry stays the paper's.
 Humanoid-v4:
   <<: *paper-table-2
   target_entropy: reference
@@ -79,8 +81,10 @@ Humanoid-v5:
 # 45 [39, 47], inconclusive (intervals overlap), P(a seed beats a baseline seed) 0.25. Its controller
 # held alpha at alpha_min from about 30 000 steps on, until V fell below the band late in two seeds
 # (626 000 and 921 000 steps). Neither row is near the paper's Figure 3 (about 150 and 75 at 1.5e6
-# steps); the Table 2 gamma is 0.99, where rl-zoo3's SAC and TQC Swimmer presets take 0.999. The
-# entry stays the paper's.
+# steps); the Table 2 gamma is 0.99, where rl-zoo3's SAC and TQC Swimmer presets take 0.999. The paper's
+# linear variance-adaptive rule on this entry (protocol paper-swimmer-linear, seeds 0-3) scored 36 [10, 40],
+# inconclusive against the baseline (P 0.06), alpha at alpha_min from about 17 000 steps. The entry stays
+# the paper's.
 Swimmer-v4: *paper-table-2
 Swimmer-v5: *paper-table-2
 
