@@ -170,9 +170,12 @@ def test_logged_keys_at_each_epoch():
         == logged["adapt/variance_raw"]
         == pytest.approx(population_variance(controller.state["signal"]))
     )
-    assert logged["adapt/in_band"] in (0.0, 1.0)
+    assert logged["adapt/in_band"] == float(controller.v_low <= logged["adapt/variance"] <= controller.v_high)
     assert logged["adapt/in_band_fraction"] == pytest.approx(controller.state["epochs_in_band"] / 3)
-    assert logged["adapt/at_clamp"] in (0.0, 1.0)
+    alpha = logged["adapt/alpha"]
+    assert logged["adapt/at_clamp"] == float(
+        np.isclose(alpha, controller.alpha_min) or np.isclose(alpha, controller.alpha_max)
+    )
 
 
 def test_episode_cadence_adjusts_once_per_episode():

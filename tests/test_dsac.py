@@ -107,6 +107,48 @@ def test_actor_loss_leaves_the_critic_gradients_alone(silent_logger):
     assert all(th.equal(g, p.grad) for g, p in zip(critic_grads, model.critic.parameters(), strict=True))
 
 
+@pytest.mark.parametrize("tau", [0.005, 0.3])
+def test_an_update_moves_each_target_parameter_by_tau_toward_the_online_one_and_gives_it_no_gradient(silent_logger, tau):
+    """``target <- (1 - tau) target + tau online``, with the online critic as it is after its step: 1 - tau, 2 tau
+    or the critic before its step would all move the targets, and a target computed with gradients would leave them."""
+    model = small_dsac(policy_delay=1, tau=tau)
+    model.set_logger(silent_logger)
+    fill_constant_buffer(model, reward=0.5, done=False)
+    model.train(gradient_steps=1, batch_size=32)  # the target critics now differ from the online ones
+    target = params_of(model.critic_target)
+    model.train(gradient_steps=1, batch_size=32)
+    for before, online, after in zip(target, model.critic.parameters(), model.critic_target.parameters(), strict=True):
+        assert th.allclose(after, before + tau * (online - before), atol=1e-7)
+    assert all(parameter.grad is None for parameter in model.critic_target.parameters())
+
+
+def test_the_soft_td_target_reads_the_target_critics_at_a_fresh_action_and_the_batch_discounts(silent_logger):
+    """
+    The next state's value comes from the target critics (an online critic there is a bug no convergence test at
+    done=True or gamma=0 sees), at ``a' ~ pi(s')``; the discount is the batch's own where an n-step buffer gives
+    one (gamma^k, k the steps it spans), gamma otherwise, and zero after a termination.
+    """
+    model = small_dsac(gamma=0.9)
+    model.set_logger(silent_logger)
+    fill_constant_buffer(model, reward=0.5, done=False)
+    with th.no_grad():
+        model.critic_target.q_net.layers[-1].bias.add_(5.0)  # the target critics differ from the online ones
+    batch = model.replay_buffer.sample(4)
+    batch = batch._replace(dones=th.tensor([[0.0], [1.0], [0.0], [1.0]]))
+    ent_coef = th.tensor([0.1])
+    th.manual_seed(3)
+    next_out, target = model._soft_td_target(batch, ent_coef)
+    th.manual_seed(3)
+    with th.no_grad():
+        actions, log_prob = model._policy_sample(batch.next_observations)
+        assert th.equal(next_out, model.critic_target(batch.next_observations, actions))
+        assert not th.allclose(next_out, model.critic(batch.next_observations, actions))
+    assert th.equal(target.entropy_term, 0.1 * log_prob)
+    assert th.allclose(target.not_done_discount, th.tensor([[0.9], [0.0], [0.9], [0.0]]))
+    n_step = batch._replace(discounts=th.tensor([[0.5], [0.5], [0.25], [0.25]]))
+    assert th.allclose(model._soft_td_target(n_step, ent_coef)[1].not_done_discount, th.tensor([[0.5], [0.0], [0.25], [0.0]]))
+
+
 @pytest.mark.parametrize("update_order", ["sb3", "reference"])
 @pytest.mark.parametrize("frozen", ["first layer", "whole actor"])
 def test_frozen_actor_parameters_stay_and_the_rest_trains(silent_logger, update_order, frozen):
@@ -366,7 +408,7 @@ def test_humanoid_runs():
     model.learn(300)
     assert model.num_timesteps == 300
     assert model._n_updates == 200
-    assert np.isfinite(model.logger.name_to_value.get("train/critic_loss", 0.0))
+    assert np.isfinite(model.logger.name_to_value["train/critic_loss"])
 
 
 @pytest.mark.slow
@@ -374,7 +416,9 @@ def test_dsac_learns_pendulum():
     # Random policies score about -1200 on Pendulum-v1; a working agent swings up (> -400).
     model = DSAC("MlpPolicy", "Pendulum-v1", learning_rate=1e-3, seed=0)
     model.learn(6000)
-    mean_return, _ = evaluate_policy(model, Monitor(gym.make("Pendulum-v1")), n_eval_episodes=10, deterministic=True)
+    evaluation = Monitor(gym.make("Pendulum-v1"))
+    evaluation.reset(seed=100)  # the same ten start states on every run
+    mean_return, _ = evaluate_policy(model, evaluation, n_eval_episodes=10, deterministic=True)
     assert mean_return > -400, mean_return
 
 
@@ -502,6 +546,32 @@ def test_tau_b_follows_tau_unless_given(silent_logger, tau, tau_b, follows_last_
     model.train(gradient_steps=1, batch_size=32)
     last_batch_std = model.logger.name_to_value["train/return_std"]
     assert (model.return_std_bar.mean().item() == pytest.approx(last_batch_std, rel=1e-5)) is follows_last_batch
+
+
+@pytest.mark.parametrize("critic_loss", ["dsac-t", "dsac-t-2025"])
+def test_the_critic_loss_reads_sigma_bar_after_it_took_in_the_batch(silent_logger, critic_loss):
+    """DSAC-T's order (``dsac_v2.py``): the running std first takes in the batch's std, then weighs and bounds its loss."""
+    from sb3_dsac.common.distribution import update_running_std
+
+    model = small_dsac(tau_b=0.5, critic_loss=critic_loss)
+    model.set_logger(silent_logger)
+    fill_constant_buffer(model, reward=0.5, done=False)
+    model.return_std_bar.copy_(th.tensor([3.0, 0.2]))  # far from the batch's std, which the net starts near 0.7
+    batch = model.replay_buffer.sample(32)
+    ent_coef = th.tensor([0.1])
+    next_out, target = model._soft_td_target(batch, ent_coef)
+    out = model.critic(batch.observations, batch.actions)
+    before = model.return_std_bar.clone()
+    after = update_running_std(before, model.returns.moments(out)[1].detach(), 0.5)
+
+    def seeded(compute: Callable[[], th.Tensor]) -> float:
+        th.manual_seed(5)  # the same draws of the sampled target
+        return compute().item()
+
+    loss = seeded(lambda: model._critic_loss(out, next_out, target, ent_coef)[0])
+    assert th.allclose(model.return_std_bar, after)
+    assert loss == pytest.approx(seeded(lambda: model.returns.loss(out, next_out, target, after)), rel=1e-6)
+    assert loss != pytest.approx(seeded(lambda: model.returns.loss(out, next_out, target, before)), rel=1e-3)
 
 
 def test_the_dual_step_equals_sb3_sacs_backpropagated_one():

@@ -96,6 +96,39 @@ def test_clipping_keeps_the_sample_within_b_of_the_mean(bound):
     assert clipped[0, 1] == pytest.approx(10.0 - b[1].item())
 
 
+@pytest.mark.parametrize("critic_loss", ["dsac-t", "dsac-t-2025"])
+@pytest.mark.parametrize("clip_bound", ["adaptive", 10.0])
+def test_the_loss_clips_the_sampled_target_at_the_bound_of_sigma_bar_around_the_detached_mean(critic_loss, clip_bound):
+    """
+    The critic type's loss, not only its parts: the sampled target is clipped to ``mean +- 3 sigma_bar`` (each
+    critic's running std, not the sample's own std, which differs here) or ``+- b`` for a fixed bound, around the
+    critic's mean without its gradient.
+    """
+    mean = th.tensor([[1.0, -2.0], [0.5, 3.0], [-1.0, 0.0]])
+    std = th.tensor([[0.5, 6.0], [2.0, 0.3], [1.0, 1.5]])  # far from std_bar: both ends of the 2025 weight clamp
+    raw = th.log(th.expm1(std))  # softplus(raw) = std
+    out = th.stack([mean, raw], dim=-1).requires_grad_(True)
+    # The twin with the smaller mean has std 0, so the sampled target is the mean target: 40 or -40, out of the bound
+    next_out = th.stack([th.tensor([[20.0, 30.0], [-20.0, -10.0], [20.0, 25.0]]), th.full((3, 2), -30.0)], dim=-1)
+    zeros = th.zeros(3, 1)
+    target = td_target(zeros, th.tensor([[20.0], [-20.0], [20.0]]), zeros, 1.0, th.tensor(0.0))
+    std_bar = th.tensor([0.8, 1.7])
+    returns = GaussianReturns(clip_bound=clip_bound, critic_loss=critic_loss)
+    loss = returns.loss(out, next_out, target, std_bar)
+    loss.backward()
+
+    m, s = mean.clone().requires_grad_(True), std.clone().requires_grad_(True)
+    target_mean = th.tensor([[40.0], [-40.0], [40.0]])
+    bound = 3.0 * std_bar if clip_bound == "adaptive" else th.full((2,), 10.0)
+    target_clipped = th.minimum(th.maximum(target_mean, m.detach() - bound), m.detach() + bound)
+    loss_fn = gaussian_critic_loss if critic_loss == "dsac-t" else gaussian_critic_loss_2025
+    expected = loss_fn(m, s, target_mean, target_clipped, std_bar)
+    expected.backward()
+    assert loss.item() == pytest.approx(expected.item(), rel=1e-6)
+    assert th.allclose(out.grad[..., 0], m.grad, rtol=1e-5, atol=1e-7)
+    assert th.allclose(out.grad[..., 1], s.grad * th.sigmoid(raw), rtol=1e-5, atol=1e-7)  # d softplus = sigmoid
+
+
 def test_running_std_starts_at_the_first_batch_then_follows_its_running_mean():
     std_bar = th.tensor([-1.0, -1.0])
     batch1 = th.tensor([[1.0, 2.0], [3.0, 4.0]])
@@ -171,6 +204,8 @@ def test_batched_mlp_gradients_equal_those_of_the_concatenated_input():
         (1.0, 0.5, 3.0, 0.0, 0.8, 1.828571 * (2.0 - 0.208333), 1.828571 * -2.0, 1.828571 * -0.25 / 0.6),
         # Huber's linear part (|100| > 50: H = 50 (100 - 25)) and the weight clamped at 10
         (100.0, 0.05, 0.0, 100.0, 2.0, 10 * (3750 + 0.05 * 0.0025 / 0.15), 10 * 50.0, 10 * 0.0025 / 0.15),
+        # the weight clamped at 0.1 (0.25 / 9.1 = 0.027); std term 3 (9 - 0.5) / 3.1
+        (1.0, 3.0, 3.0, 0.0, 0.5, 0.1 * (2.0 + 3 * 8.5 / 3.1), 0.1 * -2.0, 0.1 * 8.5 / 3.1),
     ],
 )
 def test_the_2025_loss_equals_hand_computed_values_and_gradients(

@@ -294,5 +294,7 @@ def test_quantile_dsac_learns_pendulum():
     # Same budget and threshold as the Gaussian critic's learning test
     model = DSAC("MlpPolicy", "Pendulum-v1", critic_type="quantile", learning_rate=1e-3, seed=0)
     model.learn(6000)
-    mean_return, _ = evaluate_policy(model, Monitor(gym.make("Pendulum-v1")), n_eval_episodes=10, deterministic=True)
+    evaluation = Monitor(gym.make("Pendulum-v1"))
+    evaluation.reset(seed=100)  # the same ten start states on every run
+    mean_return, _ = evaluate_policy(model, evaluation, n_eval_episodes=10, deterministic=True)
     assert mean_return > -400, mean_return
