@@ -289,9 +289,9 @@ def fsync(path: Path) -> None:
 def restore_run_files(checkpoint: Path, evaluation: EvalCallback, num_timesteps: int) -> None:
     """
     Put back the run's evaluations up to the checkpoint and its best model as of then (:func:`run_files`), in
-    ``evaluation`` and in the run's files: the next checkpoint keeps them as they are, also if it comes before the
-    next evaluation rewrites ``evaluations.npz``. A checkpoint without its copies (written before it kept them)
-    leaves the run's files as they are and reads the evaluations from them, except a best model from after the
+    ``evaluation`` and in the run's files: ``evaluations.npz`` is rewritten from the restored lists, so a checkpoint
+    that comes before the next evaluation keeps them as they are. A checkpoint without its copies (written before
+    it kept them) reads the evaluations from the run's file and keeps its best model, except one from after the
     checkpoint (or one that cannot be read), which it removes: its evaluation is taken again.
     """
     from sb3_dsac.dsac.dsac import saved_settings
@@ -299,14 +299,15 @@ def restore_run_files(checkpoint: Path, evaluation: EvalCallback, num_timesteps:
     paths = run_files(evaluation)
     if "evaluations.npz" in paths:
         saved, run = checkpoint / "evaluations.npz", paths["evaluations.npz"]
-        if saved.is_file():
-            restore_evaluations(evaluation, saved, num_timesteps)
-            if evaluation.evaluations_timesteps:
-                shutil.copyfile(saved, run)
-            else:  # the checkpoint came before the first evaluation
-                run.unlink(missing_ok=True)
-        elif run.is_file():
-            restore_evaluations(evaluation, run, num_timesteps)
+        source = saved if saved.is_file() else run
+        if source.is_file():
+            restore_evaluations(evaluation, source, num_timesteps)
+        if evaluation.evaluations_timesteps:  # the run's file as the lists now are, replaced whole
+            partial = run.with_suffix(".partial.npz")
+            save_evaluations(evaluation, partial)
+            os.replace(partial, run)
+        else:  # none before the checkpoint
+            run.unlink(missing_ok=True)
     if "best_model.zip" in paths:
         best, saved = paths["best_model.zip"], checkpoint / "best_model.zip"
         if saved.is_file():
